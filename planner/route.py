@@ -1,0 +1,224 @@
+"""The secure mixed route of a roadmap: edge-games -> meta-game -> one result object.
+
+``solve(roadmap)`` is the planner's front door. It solves one edge-game pass per distinct
+stage-cost matrix (Eq. V_k - lvl1 / Theorem 1), builds the edge costs of Eq. (edge_weight)
+(w_e if attacked, m_e otherwise), solves the meta-game (Eq. MGZS-sol) with the chosen solver and
+Algorithm 1 as the baseline, and returns a :class:`SecureRoute` that can ``sample(rng)`` the path
+to fly and serialise itself for ``secure-route plan --json``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from .costgraph import CostGraph
+from .edge_game import EdgeGameResult, edge_game_table, solve_edge_game
+from .meta_game import MetaGameResult, solve_meta_game
+from .roadmap import Roadmap
+
+__all__ = ["EdgeCosts", "SampledPath", "SecureRoute", "edge_costs", "solve"]
+
+
+@dataclass(frozen=True, eq=False)
+class EdgeCosts:
+    """Per-edge costs of Eq. (edge_weight) and the edge-games they came from.
+
+    Attributes
+    ----------
+    nominal : (E,) m_e = sum_k s^k_{ND,NA}
+    attacked : (E,) w_e = V_0 of the edge's edge-game
+    games : one entry per distinct stage-cost spec of the roadmap: an ``EdgeGameTable`` for a
+        constant S (values for every K from one recursion pass) or an ``EdgeGameResult`` for a
+        time-varying S^1..S^K.
+    """
+
+    nominal: np.ndarray
+    attacked: np.ndarray
+    games: tuple
+    detections: int
+    stop: str
+
+
+@dataclass(frozen=True)
+class SampledPath:
+    """One path drawn from the secure mixed route: what the vehicle flies."""
+
+    nodes: tuple           # node ids as in the roadmap file
+    node_indices: tuple    # node indices
+    edges: tuple           # edge indices, in flight order
+    reversed: tuple        # per edge: flown from `head` to `tail` (undirected roadmaps)
+    probability: float     # P(this path) under the defender's equilibrium mix
+    route_index: int       # index into SecureRoute.routes
+
+
+@dataclass(frozen=True, eq=False)
+class SecureRoute:
+    """The secure mixed route of a roadmap (the meta-game's equilibrium and its parts)."""
+
+    roadmap: Roadmap
+    costs: EdgeCosts
+    meta: MetaGameResult
+
+    # -- the answer -------------------------------------------------------------------------
+    @property
+    def value(self) -> float:
+        """W_NE, the meta-game's equilibrium value (Eq. MGZS-sol)."""
+        return float(self.meta.value)
+
+    @property
+    def solver(self) -> str:
+        return self.meta.solver
+
+    @property
+    def heuristic_value(self) -> float:
+        """L_SEA of Algorithm 1."""
+        return float(self.meta.heuristic_value)
+
+    @property
+    def heuristic_path(self) -> tuple:
+        return tuple(self.roadmap.node_ids[i] for i in self.meta.heuristic_path)
+
+    @property
+    def routes(self) -> list[tuple[tuple, float]]:
+        """Paths (node ids) with their probabilities, most likely first."""
+        ids = self.roadmap.node_ids
+        out = [(tuple(ids[i] for i in p), float(q))
+               for p, q in zip(self.meta.paths, self.meta.path_probabilities)]
+        return sorted(out, key=lambda r: -r[1])
+
+    @property
+    def attacks(self) -> list[tuple[tuple, float]]:
+        """Attack sets (tuples of (u, v) node-id pairs) with their probabilities."""
+        out = [(tuple(self.roadmap.edge_nodes(e) for e in a), float(q))
+               for a, q in zip(self.meta.attacks, self.meta.attack_probabilities)]
+        return sorted(out, key=lambda r: -r[1])
+
+    def edge_game(self, edge: int) -> EdgeGameResult:
+        """The equilibrium of edge ``edge``'s edge-game: V_k, y_k*, z_k* for its K_e stages."""
+        game = self.costs.games[int(self.roadmap.cost_index[edge])]
+        if isinstance(game, EdgeGameResult):
+            return game
+        return game.result(int(self.roadmap.stages[edge]))
+
+    # -- drawing the path to fly -------------------------------------------------------------
+    def sample(self, rng: np.random.Generator | int | None = None) -> SampledPath:
+        """Draw the path to fly from the defender's equilibrium mix (the secure mixed route)."""
+        rng = np.random.default_rng(rng)
+        probs = np.clip(np.asarray(self.meta.path_probabilities, dtype=float), 0.0, None)
+        probs = probs / probs.sum()
+        k = int(rng.choice(len(probs), p=probs))
+        nodes = tuple(int(i) for i in self.meta.paths[k])
+        edges = tuple(int(e) for e in self.meta.path_edges[k])
+        rev = tuple(bool(int(self.roadmap.tail[e]) != nodes[j]) for j, e in enumerate(edges))
+        return SampledPath(nodes=tuple(self.roadmap.node_ids[i] for i in nodes),
+                           node_indices=nodes, edges=edges, reversed=rev,
+                           probability=float(probs[k]), route_index=k)
+
+    # -- serialisation (the `plan --json` contract) ------------------------------------------
+    def to_dict(self, sample: SampledPath | None = None) -> dict[str, Any]:
+        rm = self.roadmap
+        ids = rm.node_ids
+        used = np.asarray(self.meta.edge_usage, dtype=float)
+        hit = np.asarray(self.meta.attack_marginals, dtype=float)
+        edges = [{"from": _plain(ids[int(rm.tail[e])]), "to": _plain(ids[int(rm.head[e])]),
+                  "stages": int(rm.stages[e]),
+                  "attacked_cost": float(self.costs.attacked[e]),
+                  "nominal_cost": float(self.costs.nominal[e]),
+                  "use_probability": float(used[e]), "attack_probability": float(hit[e])}
+                 for e in range(rm.n_edges)]
+        out: dict[str, Any] = {
+            "roadmap": rm.name,
+            "value": self.value,
+            "solver": self.solver,
+            "rounds": int(self.meta.rounds),
+            "seconds": float(self.meta.seconds),
+            "routes": [{"path": [_plain(n) for n in p], "probability": q} for p, q in self.routes],
+            "attacks": [{"edges": [[_plain(u), _plain(v)] for u, v in a], "probability": q}
+                        for a, q in self.attacks],
+            "edges": edges,
+            "heuristic": {"path": [_plain(n) for n in self.heuristic_path],
+                          "value": self.heuristic_value},
+            "start": _plain(ids[rm.start]), "goal": _plain(ids[rm.goal]),
+            "attack_budget": int(self.meta.budget),
+            "detections": int(self.costs.detections), "stop": self.costs.stop,
+        }
+        if sample is not None:
+            out["sample"] = [_plain(n) for n in sample.nodes]
+        return out
+
+
+def _plain(x):
+    """numpy scalars -> Python scalars for JSON."""
+    return x.item() if isinstance(x, np.generic) else x
+
+
+def edge_costs(roadmap: Roadmap, *, detections: int | None = None,
+               stop: str | None = None) -> EdgeCosts:
+    """Edge costs w_e and m_e of Eq. (edge_weight) for every edge of ``roadmap``.
+
+    One edge-game recursion pass (Eq. V_k - lvl1) per distinct constant stage-cost matrix gives
+    V_0 for every K up to the largest K_e using it; a time-varying S^1..S^K is solved once per
+    distinct spec.
+
+    Raises
+    ------
+    GameError
+        If a stage game is ill-posed.
+    """
+    L = int(roadmap.detections if detections is None else detections)
+    stop = roadmap.stop if stop is None else stop
+    E = roadmap.n_edges
+    nominal = np.empty(E, dtype=float)
+    attacked = np.empty(E, dtype=float)
+    games: list = []
+    stages = np.asarray(roadmap.stages, dtype=np.int64)
+    cidx = np.asarray(roadmap.cost_index, dtype=np.int64)
+    for c, spec in enumerate(roadmap.stage_costs):
+        sel = np.flatnonzero(cidx == c)
+        S = np.asarray(spec, dtype=float)
+        if S.ndim == 2:
+            kmax = int(stages[sel].max()) if sel.size else 1
+            table = edge_game_table(S, kmax, detections=L, stop=stop)
+            games.append(table)
+            attacked[sel] = np.asarray(table.values, dtype=float)[stages[sel]]
+            nominal[sel] = stages[sel] * S[-1, -1]
+        else:
+            game = solve_edge_game(S, S.shape[0], detections=L, stop=stop)
+            games.append(game)
+            attacked[sel] = game.value
+            nominal[sel] = S[:, -1, -1].sum()
+    return EdgeCosts(nominal=nominal, attacked=attacked, games=tuple(games), detections=L,
+                     stop=stop)
+
+
+def solve(roadmap: Roadmap, *, solver: str = "auto", budget: int | None = None,
+          detections: int | None = None, stop: str | None = None,
+          tol: float = 1e-9) -> SecureRoute:
+    """Secure mixed route of ``roadmap``: the meta-game equilibrium (Eq. MGZS-sol).
+
+    Parameters
+    ----------
+    roadmap : Roadmap
+    solver : {"auto", "enumerate", "flow", "double-oracle", "algorithm1"}
+        ``enumerate`` is the paper's path enumeration (small roadmaps only), ``flow`` the
+        polynomial flow LP, ``double-oracle`` the scaling exact solver, ``algorithm1`` the
+        paper's heuristic (Algorithm 1, not an equilibrium). ``auto`` picks an exact one.
+    budget : attack budget B (edges the attacker may attack); default: the roadmap's.
+    detections, stop : edge-game options (default: the roadmap's).
+
+    Returns
+    -------
+    SecureRoute
+    """
+    costs = edge_costs(roadmap, detections=detections, stop=stop)
+    B = int(roadmap.attack_budget if budget is None else budget)
+    graph = CostGraph(n_nodes=roadmap.n_nodes, tail=np.asarray(roadmap.tail),
+                      head=np.asarray(roadmap.head), nominal=costs.nominal,
+                      attacked=costs.attacked, directed=bool(roadmap.directed),
+                      source=int(roadmap.start), target=int(roadmap.goal),
+                      node_names=roadmap.node_ids)
+    meta = solve_meta_game(graph, solver=solver, budget=B, tol=tol)
+    return SecureRoute(roadmap=roadmap, costs=costs, meta=meta)
