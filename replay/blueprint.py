@@ -1,0 +1,115 @@
+"""The default layout (rerun blueprint) of a secure-route recording.
+
+A recording opens ready to read: the roadmap in 3D (ENU metres) and on the map (explicit zoom:
+map tiles may not load, points must still be in view), the per-stage policies and values of the
+edge-games (Eq. V_k - lvl1) on the ``stage`` timeline, the secure mixed route's bar charts
+(Eq. MGZS-sol) with their legend, and the event log. The flight recorder passes extra panels.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+import rerun.blueprint as rrb
+
+from . import entities as ent
+
+__all__ = ["build_blueprint", "map_zoom", "shown_policy_edges", "MAX_SHOWN_POLICIES"]
+
+MAX_SHOWN_POLICIES = 12     # edges whose series the default policy views show
+
+
+def map_zoom(lat: np.ndarray, lon: np.ndarray, *, width_px: float = 360.0,
+             height_px: float = 220.0) -> float:
+    """OpenStreetMap zoom level at which the box around ``lat``/``lon`` fits a view.
+
+    Web Mercator: at zoom z the world is 256 * 2**z pixels wide. The default view size is a
+    little smaller than the map panel of a 1600 x 1000 window, for a margin. Clipped to
+    [1, 18]; a single point (or none) gives 16.
+    """
+    lat = np.asarray(lat, dtype=float)
+    lon = np.asarray(lon, dtype=float)
+    if lat.size == 0:
+        return 16.0
+    dlon = float(np.ptp(lon))
+    dlat = float(np.ptp(lat))
+    coslat = max(math.cos(math.radians(float(np.mean(lat)))), 1e-6)
+    zooms = []
+    if dlon > 0:
+        zooms.append(math.log2(width_px * 360.0 / (256.0 * dlon)))
+    if dlat > 0:
+        zooms.append(math.log2(height_px * 360.0 * coslat / (256.0 * dlat)))
+    if not zooms:
+        return 16.0
+    return float(np.clip(min(zooms) - 0.3, 1.0, 18.0))
+
+
+def shown_policy_edges(route, logged: Sequence[int], limit: int = MAX_SHOWN_POLICIES) -> list[int]:
+    """Edges whose policy series the default views show: all logged ones if few, else the
+    ``limit`` edges with the largest max(P(use), P(attack)) (ties: file order)."""
+    logged = [int(e) for e in logged]
+    if len(logged) <= limit:
+        return logged
+    use = np.asarray(route.meta.edge_usage, dtype=float)[logged]
+    att = np.asarray(route.meta.attack_marginals, dtype=float)[logged]
+    order = np.lexsort((np.arange(len(logged)), -np.maximum(use, att)))[:limit]
+    return sorted(logged[i] for i in order)
+
+
+def _value_range(route, edges: Sequence[int]) -> tuple[float, float]:
+    """y-range of the V_k view (explicit: the viewer's first frame does not auto-fit)."""
+    vals = [np.asarray(route.edge_game(int(e)).values, dtype=float) for e in edges]
+    if not vals:
+        return (0.0, 1.0)
+    lo = min(0.0, min(float(v.min()) for v in vals))
+    hi = max(float(v.max()) for v in vals)
+    pad = 0.05 * max(hi - lo, 1e-9)
+    return (lo - pad, hi + pad)
+
+
+def build_blueprint(route, *, policy_edges: Sequence[int] | None = None,
+                    flight_panels: Sequence[rrb.Container | rrb.View] = (),
+                    names: Mapping[int, str] | None = None) -> rrb.Blueprint:
+    """Default blueprint of a plan (and flight) recording.
+
+    Parameters
+    ----------
+    route : planner.route.SecureRoute
+    policy_edges : edges whose per-stage series were logged (default: all edges).
+    flight_panels : extra views/containers (the flight recorder's), put in a third column.
+    names : ``{edge: name}`` (``entities.edge_names``) for the policy edges, computed if not given.
+
+    Returns
+    -------
+    rerun.blueprint.Blueprint
+    """
+    rm = route.roadmap
+    logged = range(rm.n_edges) if policy_edges is None else policy_edges
+    shown = shown_policy_edges(route, logged)
+    if names is None:
+        names = dict(zip(shown, ent.edge_names(rm, shown)))
+    probs = [f"+ /{ent.policy_entity(names[e], s)}" for e in shown for s in ("defend", "attack")]
+    values = [f"+ /{ent.policy_entity(names[e], 'value')}" for e in shown]
+    more = "" if len(shown) == len(list(logged)) else f" ({len(shown)} most used/attacked edges)"
+    spatial = rrb.Vertical(
+        rrb.Spatial3DView(origin=f"/{ent.WORLD}", name="roadmap (ENU, m)"),
+        rrb.MapView(origin=f"/{ent.MAP}", name="map (WGS84)", zoom=map_zoom(rm.lat, rm.lon)),
+        row_shares=[1.0, 1.0])
+    policy = rrb.Vertical(
+        rrb.TimeSeriesView(origin=f"/{ent.POLICY}", contents=probs or "$origin/**",
+                           name=f"stage policy P(defend), P(attack){more}",
+                           axis_y=rrb.ScalarAxis(range=(-0.03, 1.08))),
+        rrb.TimeSeriesView(origin=f"/{ent.POLICY}", contents=values or "$origin/**",
+                           name=f"edge-game value V_k{more}",
+                           axis_y=rrb.ScalarAxis(range=_value_range(route, shown))),
+        rrb.Horizontal(rrb.BarChartView(origin=f"/{ent.ROUTE_PATHS}", name="P(path)"),
+                       rrb.BarChartView(origin=f"/{ent.ROUTE_ATTACKS}", name="P(attack set)")),
+        rrb.Horizontal(rrb.TextDocumentView(origin=f"/{ent.ROUTE_LEGEND}", name="bars"),
+                       rrb.TextLogView(origin=f"/{ent.EVENTS}", name="events")),
+        row_shares=[1.0, 1.0, 1.0, 1.0])
+    columns: list = [spatial, policy]
+    if flight_panels:
+        columns.append(rrb.Vertical(*flight_panels))
+    return rrb.Blueprint(rrb.Horizontal(*columns), collapse_panels=True)

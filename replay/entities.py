@@ -1,0 +1,163 @@
+"""Entity paths, timelines and colours of secure-route recordings, in one place.
+
+Everything that writes a recording (``replay.recorder`` for plans, the flight recorder for
+sorties) and everything that reads one back (``replay.summary``, tests) names entities through
+this module, so the layout of a recording is defined once:
+
+=============================  ====================================================================
+``world/roadmap/nodes``        Points3D, local ENU metres, labels = node ids
+``world/roadmap/edges``        LineStrips3D, colour/width = defender's P(use), label P(use)/P(att)
+``world/roadmap/attacks``      Points3D at edge midpoints, size = attacker's P(attack)
+``world/roadmap/heuristic``    LineStrips3D, Algorithm 1's path (L_SEA)
+``world/roadmap/sampled``      LineStrips3D, the path drawn to fly (+ ``/waypoints``: stage points)
+``map/roadmap/...``            the same as GeoPoints / GeoLineStrings (WGS84)
+``route/paths``                BarChart, P(path) of the secure mixed route (Eq. MGZS-sol)
+``route/attacks``              BarChart, P(attack set)
+``route/legend``               TextDocument: which bar is which path / attack set
+``policy/<u>-<v>/defend``      Scalars on the ``stage`` timeline: y_k*[D], k = 1..K_e
+``policy/<u>-<v>/attack``      Scalars: z_k*[A], k = 1..K_e
+``policy/<u>-<v>/value``       Scalars: V_k, k = 0..K_e (Eq. V_k - lvl1)
+``events``                     TextLog
+=============================  ====================================================================
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+__all__ = [
+    "STAGE_TIMELINE", "FLIGHT_TIMELINE", "APPLICATION_ID",
+    "WORLD", "WORLD_NODES", "WORLD_EDGES", "WORLD_ATTACKS", "WORLD_HEURISTIC", "WORLD_SAMPLED",
+    "WORLD_WAYPOINTS", "WORLD_VEHICLE",
+    "MAP", "MAP_NODES", "MAP_EDGES", "MAP_ATTACKS", "MAP_HEURISTIC", "MAP_SAMPLED",
+    "MAP_WAYPOINTS", "MAP_VEHICLE",
+    "ROUTE", "ROUTE_PATHS", "ROUTE_ATTACKS", "ROUTE_LEGEND", "POLICY", "EVENTS", "FLIGHT",
+    "POLICY_SERIES", "edge_names", "policy_entity",
+    "color_ramp", "USE_LOW", "USE_HIGH", "ATTACK_COLOR", "HEURISTIC_COLOR", "SAMPLED_COLOR",
+    "NODE_COLOR", "START_COLOR", "GOAL_COLOR", "DEFEND_COLOR", "VALUE_COLOR",
+]
+
+APPLICATION_ID = "secure-route"
+STAGE_TIMELINE = "stage"              # sequence k of an edge-game (k = 0..K_e)
+FLIGHT_TIMELINE = "flight_time"       # duration since take-off (flight recorder)
+
+WORLD = "world"
+WORLD_NODES = "world/roadmap/nodes"
+WORLD_EDGES = "world/roadmap/edges"
+WORLD_ATTACKS = "world/roadmap/attacks"
+WORLD_HEURISTIC = "world/roadmap/heuristic"
+WORLD_SAMPLED = "world/roadmap/sampled"
+WORLD_WAYPOINTS = "world/roadmap/sampled/waypoints"
+WORLD_VEHICLE = "world/vehicle"
+
+MAP = "map"
+MAP_NODES = "map/roadmap/nodes"
+MAP_EDGES = "map/roadmap/edges"
+MAP_ATTACKS = "map/roadmap/attacks"
+MAP_HEURISTIC = "map/roadmap/heuristic"
+MAP_SAMPLED = "map/roadmap/sampled"
+MAP_WAYPOINTS = "map/roadmap/sampled/waypoints"
+MAP_VEHICLE = "map/vehicle"
+
+ROUTE = "route"
+ROUTE_PATHS = "route/paths"
+ROUTE_ATTACKS = "route/attacks"
+ROUTE_LEGEND = "route/legend"
+POLICY = "policy"
+EVENTS = "events"
+FLIGHT = "flight"                     # root of the flight recorder's panels
+
+POLICY_SERIES = ("defend", "attack", "value")
+
+# -- colours (RGBA, sRGB) -------------------------------------------------------------------------
+USE_LOW = (90, 90, 100, 255)          # an edge the defender never uses
+USE_HIGH = (40, 200, 255, 255)        # an edge on every path of the mix
+ATTACK_COLOR = (255, 60, 40, 200)
+HEURISTIC_COLOR = (255, 170, 0, 255)
+SAMPLED_COLOR = (230, 60, 230, 255)
+NODE_COLOR = (230, 230, 230, 255)
+START_COLOR = (60, 220, 90, 255)
+GOAL_COLOR = (255, 215, 0, 255)
+DEFEND_COLOR = (40, 200, 255, 255)
+VALUE_COLOR = (200, 200, 200, 255)
+
+
+def _escape(part: str) -> str:
+    import rerun as rr
+
+    return str(rr.escape_entity_path_part(part))
+
+
+def edge_names(roadmap, edges: Sequence[int] | None = None) -> tuple[str, ...]:
+    """Entity-path part ``"<u>-<v>"`` of edges of ``roadmap``, escaped for rerun.
+
+    Node ids are written as in the roadmap file (``str(id)``); characters rerun reserves
+    (``/``, spaces, ``:`` ...) are escaped. Two edges whose names would coincide (ids that
+    themselves contain ``-``) get ``~<edge index>`` appended, so every name is unique.
+
+    Parameters
+    ----------
+    roadmap : planner.roadmap.Roadmap
+    edges : edge indices (default: every edge, file order).
+
+    Returns
+    -------
+    tuple of str, one per requested edge.
+    """
+    ids = roadmap.node_ids
+    tail = np.asarray(roadmap.tail)
+    head = np.asarray(roadmap.head)
+    sel = range(len(tail)) if edges is None else [int(e) for e in edges]
+
+    def raw(e: int) -> str:
+        return f"{ids[int(tail[e])]}-{ids[int(head[e])]}"
+
+    clash: set[str] = set()
+    if any("-" in str(n) for n in ids):          # only then can two names coincide
+        seen: set[str] = set()
+        for e in range(len(tail)):
+            name = raw(e)
+            (clash if name in seen else seen).add(name)
+    out = []
+    for e in sel:
+        name = raw(e)
+        out.append(_escape(f"{name}~{e}" if name in clash else name))
+    return tuple(out)
+
+
+def policy_entity(edge_name: str, series: str) -> str:
+    """``policy/<u>-<v>/<series>`` for a name from :func:`edge_names`.
+
+    ``series`` is ``"defend"`` (y_k*[D]), ``"attack"`` (z_k*[A]) or ``"value"`` (V_k).
+    """
+    if series not in POLICY_SERIES:
+        raise ValueError(f"policy series must be one of {POLICY_SERIES}, got {series!r}")
+    return f"{POLICY}/{edge_name}/{series}"
+
+
+def color_ramp(values: Sequence[float] | np.ndarray, *, low: Sequence[int] = USE_LOW,
+               high: Sequence[int] = USE_HIGH, vmin: float = 0.0,
+               vmax: float = 1.0) -> np.ndarray:
+    """Linear RGBA colour ramp from ``low`` (at ``vmin``) to ``high`` (at ``vmax``).
+
+    Values outside ``[vmin, vmax]`` are clipped; NaN maps to ``low``.
+
+    Parameters
+    ----------
+    values : (N,) numbers, e.g. the defender's edge usage P(e on the flown path).
+    low, high : RGBA (or RGB) 0..255.
+    vmin, vmax : the values mapped to ``low`` and ``high``.
+
+    Returns
+    -------
+    (N, 4) uint8 array.
+    """
+    v = np.asarray(values, dtype=float).reshape(-1)
+    span = float(vmax) - float(vmin)
+    t = np.zeros_like(v) if span <= 0 else (v - float(vmin)) / span
+    t = np.clip(np.nan_to_num(t, nan=0.0), 0.0, 1.0)[:, None]
+    lo = np.asarray(tuple(low) + (255,) * (4 - len(low)), dtype=float)
+    hi = np.asarray(tuple(high) + (255,) * (4 - len(high)), dtype=float)
+    return np.rint(lo + t * (hi - lo)).astype(np.uint8)

@@ -1,0 +1,361 @@
+"""Reading a rerun recording back: what is in it (``secure-route replay FILE.rrd --summary``).
+
+Uses rerun's own reader (``rerun.chunk.RrdReader``, rerun 0.41): the first recording store of
+the file is streamed chunk by chunk; nothing is decoded by hand. A file that is not a rerun
+recording, is cut short or is corrupt raises :class:`~replay.errors.ReplayError` with one line
+naming the file, never a traceback.
+
+A file written by a recorder that was closed properly ends with a footer (manifest). With
+``strict=True`` (default) a file without one counts as truncated; ``strict=False`` reads the
+chunks that are there (e.g. a recording still being written with ``write_footer=False``).
+"""
+
+from __future__ import annotations
+
+import os
+import warnings
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import ReplayError
+
+__all__ = ["EntitySummary", "TimeRange", "RrdSummary", "summarize_rrd", "format_summary",
+           "read_scalars", "read_column", "iter_chunks"]
+
+_ROW_ID = "rerun.controls.RowId"
+
+
+@dataclass(frozen=True)
+class EntitySummary:
+    """One entity of a recording."""
+
+    path: str                       # "/world/roadmap/nodes"
+    rows: int                       # rows over all chunks (static and temporal)
+    static_rows: int
+    columns: tuple[str, ...]        # component columns, e.g. ("Points3D:labels", ...)
+    timelines: tuple[str, ...]      # timelines the entity has temporal rows on
+
+
+@dataclass(frozen=True)
+class TimeRange:
+    """The span of one timeline over the whole recording."""
+
+    timeline: str
+    kind: str                       # "sequence" | "duration" | "timestamp"
+    min: float                      # sequence number, or seconds (duration / since the epoch)
+    max: float
+    rows: int
+
+
+@dataclass(frozen=True)
+class RrdSummary:
+    """What :func:`summarize_rrd` found in a file."""
+
+    path: str
+    bytes: int
+    application_id: str
+    recording_id: str
+    recordings: int                 # recording stores in the file (the first is summarised)
+    blueprints: int                 # blueprint stores (default layout) in the file
+    complete: bool                  # ends with a footer/manifest
+    chunks: int
+    rows: int
+    entities: tuple[EntitySummary, ...]
+    timelines: tuple[TimeRange, ...]
+
+    def entity(self, path: str) -> EntitySummary:
+        """The entity ``path`` (leading ``/`` optional); KeyError if absent."""
+        want = _norm(path)
+        for e in self.entities:
+            if e.path == want:
+                return e
+        raise KeyError(f"{self.path}: no entity {want!r}")
+
+    def timeline(self, name: str) -> TimeRange:
+        for t in self.timelines:
+            if t.timeline == name:
+                return t
+        raise KeyError(f"{self.path}: no timeline {name!r}")
+
+    @property
+    def entity_paths(self) -> tuple[str, ...]:
+        return tuple(e.path for e in self.entities)
+
+
+def _norm(path: str) -> str:
+    return "/" + str(path).strip("/")
+
+
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    return text[:300]
+
+
+def _reason(path: str, exc: BaseException) -> str:
+    text = _one_line(exc)
+    for prefix in (f"Failed to read RRD file at {path}: ", f"Failed to read RRD file at {path}:"):
+        text = text.replace(prefix, "")
+    return text
+
+
+def _open(path: str | os.PathLike, strict: bool):
+    """RrdReader of the first recording store + facts; ReplayError for anything unreadable."""
+    from rerun.chunk import RrdReader
+
+    p = os.fspath(path)
+    if not os.path.exists(p):
+        raise ReplayError(f"{p}: no such file")
+    if os.path.isdir(p):
+        raise ReplayError(f"{p}: is a directory, not a rerun recording")
+    try:
+        with open(p, "rb") as fh:
+            magic = fh.read(4)
+    except OSError as exc:
+        raise ReplayError(f"{p}: cannot read: {exc.strerror}") from None
+    if not magic:
+        raise ReplayError(f"{p}: empty file, not a rerun recording")
+    if not magic.startswith(b"RRF"):
+        raise ReplayError(f"{p}: not a rerun recording (no RRF header; starts with {magic!r})")
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")          # "no footer" warning: handled below
+            reader = RrdReader(p)
+            recordings = reader.recordings()
+            blueprints = reader.blueprints()
+    except Exception as exc:
+        raise ReplayError(f"{p}: truncated or corrupt rerun recording "
+                          f"({_reason(p, exc)})") from None
+    if not recordings:
+        raise ReplayError(f"{p}: contains no rerun recording (truncated or empty)")
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            reader.store(store=recordings[0])        # manifest only: needs the footer
+        complete = True
+    except Exception:
+        complete = False
+    if strict and not complete:
+        raise ReplayError(f"{p}: truncated rerun recording (no end-of-file footer: cut short or "
+                          "still being written; strict=False reads the chunks that are there)")
+    return p, reader, recordings, blueprints, complete
+
+
+def iter_chunks(path: str | os.PathLike, *, strict: bool = True) -> Iterator:
+    """Chunks (``rerun.chunk.Chunk``) of the first recording in ``path``.
+
+    Raises
+    ------
+    ReplayError
+        The file is missing, not a rerun recording, truncated or corrupt.
+    """
+    p, reader, recordings, _bp, _complete = _open(path, strict)
+    yield from _stream(p, reader, recordings)
+
+
+def _stream(p: str, reader, recordings) -> Iterator:
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            for chunk in reader.stream(store=recordings[0]):
+                yield chunk
+    except ReplayError:
+        raise
+    except Exception as exc:
+        raise ReplayError(f"{p}: truncated or corrupt rerun recording "
+                          f"({_reason(p, exc)})") from None
+
+
+def _timeline_kind(arrow_type) -> str:
+    import pyarrow as pa
+
+    if pa.types.is_timestamp(arrow_type):
+        return "timestamp"
+    if pa.types.is_duration(arrow_type):
+        return "duration"
+    return "sequence"
+
+
+def _as_number(values: np.ndarray, kind: str) -> np.ndarray:
+    """Timeline values as float: sequence as is, durations/timestamps in seconds."""
+    if kind == "sequence":
+        return values.astype(np.int64).astype(float)
+    return values.astype("int64").astype(float) / 1e9
+
+
+def summarize_rrd(path: str | os.PathLike, *, strict: bool = True) -> RrdSummary:
+    """Entities (rows, component columns), time range per timeline of a rerun recording.
+
+    Parameters
+    ----------
+    path : ``.rrd`` file.
+    strict : a file without footer counts as truncated (see the module docstring).
+
+    Returns
+    -------
+    RrdSummary
+
+    Raises
+    ------
+    ReplayError
+        Missing file, not a recording, truncated or corrupt (one line naming the file).
+    """
+    p, reader, recordings, blueprints, complete = _open(path, strict)
+    ents: dict[str, dict] = {}
+    times: dict[str, dict] = {}
+    chunks = rows = 0
+    for chunk in _stream(p, reader, recordings):
+        chunks += 1
+        n = int(chunk.num_rows)
+        rows += n
+        batch = chunk.to_record_batch()
+        tl = [name for name in chunk.timeline_names]
+        e = ents.setdefault(chunk.entity_path, {"rows": 0, "static": 0, "cols": {}, "tl": {}})
+        e["rows"] += n
+        if chunk.is_static:
+            e["static"] += n
+        for name in batch.schema.names:
+            if name != _ROW_ID and name not in tl:
+                e["cols"][name] = None
+        for name in tl:
+            e["tl"][name] = None
+            col = batch.column(name)
+            kind = _timeline_kind(col.type)
+            vals = col.to_numpy(zero_copy_only=False)
+            if vals.size == 0:
+                continue
+            num = _as_number(np.asarray(vals), kind)
+            t = times.setdefault(name, {"kind": kind, "min": np.inf, "max": -np.inf, "rows": 0})
+            t["min"] = min(t["min"], float(num.min()))
+            t["max"] = max(t["max"], float(num.max()))
+            t["rows"] += int(num.size)
+    entities = tuple(EntitySummary(path=k, rows=v["rows"], static_rows=v["static"],
+                                   columns=tuple(v["cols"]), timelines=tuple(v["tl"]))
+                     for k, v in sorted(ents.items()))
+    timelines = tuple(TimeRange(timeline=k, kind=v["kind"], min=v["min"], max=v["max"],
+                                rows=v["rows"]) for k, v in sorted(times.items()))
+    store = recordings[0]
+    return RrdSummary(path=p, bytes=os.path.getsize(p), application_id=str(store.application_id),
+                      recording_id=str(store.recording_id), recordings=len(recordings),
+                      blueprints=len(blueprints), complete=complete, chunks=chunks, rows=rows,
+                      entities=entities, timelines=timelines)
+
+
+def _fmt_time(v: float, kind: str) -> str:
+    if kind == "sequence":
+        return f"#{int(v)}"
+    if kind == "duration":
+        return f"{v:.3f} s"
+    import datetime as dt
+
+    return dt.datetime.fromtimestamp(v, tz=dt.timezone.utc).isoformat(timespec="milliseconds")
+
+
+def format_summary(summary: RrdSummary, *, max_entities: int = 200) -> str:
+    """Readable text of a summary (``secure-route replay FILE.rrd --summary``)."""
+    s = summary
+    lines = [f"{s.path}: rerun recording '{s.application_id}' ({s.recording_id}), "
+             f"{s.bytes} bytes, {s.chunks} chunks, {s.rows} rows, {len(s.entities)} entities"
+             + ("" if s.complete else " [no footer: possibly truncated]"),
+             f"stores: {s.recordings} recording(s), {s.blueprints} blueprint(s)"]
+    if s.timelines:
+        lines.append("timelines:")
+        for t in s.timelines:
+            lines.append(f"  {t.timeline:<16} {t.kind:<9} {_fmt_time(t.min, t.kind)} .. "
+                         f"{_fmt_time(t.max, t.kind)}  ({t.rows} rows)")
+    lines.append("entities:")
+    width = min(48, max((len(e.path) for e in s.entities), default=10))
+    for e in s.entities[:max_entities]:
+        static = f", {e.static_rows} static" if e.static_rows else ""
+        tl = f" on {', '.join(e.timelines)}" if e.timelines else ""
+        lines.append(f"  {e.path:<{width}} {e.rows:>6} rows{static}{tl}: {', '.join(e.columns)}")
+    if len(s.entities) > max_entities:
+        lines.append(f"  ... {len(s.entities) - max_entities} more entities")
+    return "\n".join(lines)
+
+
+def _entity_chunks(path, entity: str, strict: bool):
+    want = _norm(entity)
+    found = False
+    for chunk in iter_chunks(path, strict=strict):
+        if chunk.entity_path == want:
+            found = True
+            yield chunk
+    if not found:
+        raise ReplayError(f"{os.fspath(path)}: no entity {want!r} in the recording")
+
+
+def _match_column(names, column: str, path, entity: str) -> str:
+    if column in names:
+        return column
+    hits = [n for n in names if n.split(":")[-1] == column]
+    if len(hits) == 1:
+        return hits[0]
+    raise ReplayError(f"{os.fspath(path)}: entity {_norm(entity)!r} has no column {column!r} "
+                      f"(has: {', '.join(n for n in names if n != _ROW_ID)})")
+
+
+def read_column(path: str | os.PathLike, entity: str, column: str, *,
+                timeline: str | None = None, strict: bool = True) -> list:
+    """All rows of one component column of ``entity``, as Python values (one entry per row).
+
+    ``column`` is the full name (``"Points3D:labels"``) or its last part (``"labels"``).
+    Rows are ordered by ``timeline`` when given (else in file order; static rows first).
+
+    Raises
+    ------
+    ReplayError
+        Unreadable file, unknown entity or column.
+    """
+    out: list = []
+    keys: list = []
+    for chunk in _entity_chunks(path, entity, strict):
+        batch = chunk.to_record_batch()
+        name = _match_column(batch.schema.names, column, path, entity)
+        out.extend(batch.column(name).to_pylist())
+        if timeline is not None:
+            if timeline in batch.schema.names:
+                keys.extend(batch.column(timeline).to_pylist())
+            else:
+                keys.extend([None] * batch.num_rows)
+    if timeline is not None:
+        order = sorted(range(len(out)), key=lambda i: (keys[i] is not None, keys[i] or 0))
+        out = [out[i] for i in order]
+    return out
+
+
+def read_scalars(path: str | os.PathLike, entity: str, *, timeline: str = "stage",
+                 strict: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """The ``Scalars:scalars`` series of ``entity`` on ``timeline``: (times, values).
+
+    times are sequence numbers (int64) or seconds (durations/timestamps, float64); values has
+    shape (N,) for one scalar per row, else (N, k). Sorted by time.
+
+    Raises
+    ------
+    ReplayError
+        Unreadable file, unknown entity, no scalars or not on ``timeline``.
+    """
+    t_parts, v_parts = [], []
+    kind = "sequence"
+    for chunk in _entity_chunks(path, entity, strict):
+        batch = chunk.to_record_batch()
+        if "Scalars:scalars" not in batch.schema.names:
+            continue
+        if timeline not in batch.schema.names:
+            continue
+        col = batch.column(timeline)
+        kind = _timeline_kind(col.type)
+        t_parts.append(np.asarray(col.to_numpy(zero_copy_only=False)))
+        v_parts.extend(batch.column("Scalars:scalars").to_pylist())
+    if not t_parts:
+        raise ReplayError(f"{os.fspath(path)}: entity {_norm(entity)!r} has no scalars on "
+                          f"timeline {timeline!r}")
+    raw = np.concatenate(t_parts)
+    times = raw.astype(np.int64) if kind == "sequence" else _as_number(raw, kind)
+    widths = {len(v) for v in v_parts}
+    values = (np.asarray([v[0] for v in v_parts], dtype=float) if widths == {1}
+              else np.asarray(v_parts, dtype=float))
+    order = np.argsort(times, kind="stable")
+    return times[order], values[order]
