@@ -1,0 +1,431 @@
+"""The embedded simulated vehicle: a MAVLink multicopter on a loopback port.
+
+``secure-route sim`` runs it (:func:`mission.vehicle_cli.run_vehicle` /
+:func:`~mission.vehicle_cli.run_from_args`, also importable from here), ``fly`` starts
+one when no ``--connect`` is given, and the tests fly against it::
+
+    with Vehicle("udpin:127.0.0.1:0", autopilot="px4", speedup=20) as v:
+        link = open_link(v.connect_url)          # udpout:127.0.0.1:<port>
+        ...
+        v.actuator_log, v.event_log              # what happened, with sim time and position
+
+It *listens* (``udpin:`` or ``tcpin:``, loopback addresses only; default
+``udpin:127.0.0.1:14560``, away from the ports a GCS or MAVSDK listens on, 14550/14540) and
+answers every peer that has sent it a datagram (it cannot talk before that, as pymavlink's
+``udpin``). Port 0 picks a free port (see :attr:`Vehicle.port`).
+
+Pieces: :mod:`mission.vehicle_autopilot` (modes, arming, commands, mission store),
+:mod:`mission.vehicle_execution` (flying the mission, attack hook),
+:mod:`mission.vehicle_actuators` (relays, servos, actuators),
+:mod:`mission.vehicle_kinematics` (straight ENU legs at ``cruise_speed`` / ``climb_speed``
+m/s of simulated time; simulated time = wall time * ``speedup``),
+:mod:`mission.vehicle_mission` (mission protocol), :mod:`mission.vehicle_commands`
+(command protocol), :mod:`mission.vehicle_telemetry` (streams),
+:mod:`mission.vehicle_types` (personalities ``ardupilot`` / ``px4``, records).
+
+Why pymavlink and not MAVSDK's server plugins: mavsdk 4.1 has ``MissionRawServer``,
+``TelemetryServer``, ``ActionServer`` and ``MavlinkDirectServer`` for the autopilot side, but
+MissionRawServer runs the whole upload itself and only reports the finished mission, so it
+cannot answer NO_SPACE over a capacity or during boot, use ArduPilot's legacy
+MISSION_REQUEST, replace item 0 by home or change frames on readback; its heartbeat is
+generic (autopilot 0, no ArduPilot/PX4 personality); and the Python API has no MAVLink 2
+signing setup, so it cannot ignore unsigned messages. pymavlink gives all of that.
+
+Signing: with ``signing_key`` (32 bytes) everything sent is signed and every unsigned or
+wrongly signed message is ignored (pymavlink ``setup_signing`` with an
+``allow_unsigned_callback`` that returns False).
+
+Threading: one thread owns the socket and the simulation (``start()``/``stop()`` or a
+context manager; ``run()`` uses the calling thread, Ctrl-C ends it cleanly); the public
+read accessors take a lock and return copies.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ["MAVLINK20"] = "1"  # before pymavlink.mavutil is imported: MAVLink 2 dialect
+
+import json
+import math
+import select
+import sys
+import threading
+import time
+from typing import Any, Callable
+
+from pymavlink import mavutil
+
+from mission.vehicle_address import DEFAULT_LISTEN, parse_listen
+from mission.vehicle_autopilot import Autopilot, AttackHook
+from mission.vehicle_commands import CommandServer
+from mission.vehicle_kinematics import SpeedLimits
+from mission.vehicle_mission import MissionServer
+from mission.vehicle_telemetry import MISSION_CURRENT, Telemetry
+from mission.vehicle_types import (
+    PERSONALITIES, SEV_ERROR, SEV_INFO, ActuatorRecord, Countermeasure, StoredItem, VehicleEvent,
+    VehicleState,
+)
+from planner.errors import VehicleError
+
+__all__ = ["Vehicle", "run_vehicle", "add_arguments", "run_from_args", "main", "parse_listen",
+           "DEFAULT_LISTEN", "Countermeasure", "ActuatorRecord", "VehicleEvent", "VehicleState"]
+
+if not mavutil.mavlink20():  # pragma: no cover - only if mavutil was imported before us
+    raise ImportError("pymavlink.mavutil was imported before MAVLINK20=1 was set")
+
+
+def _reject_unsigned(mav: Any, msg_id: int) -> bool:
+    return False
+
+
+class Vehicle:
+    """A simulated ArduPilot or PX4 multicopter speaking MAVLink 2 (see the module docstring).
+
+    Parameters
+    ----------
+    listen : str
+        Where to listen (:func:`parse_listen`), default ``udpin:127.0.0.1:14560``.
+    autopilot : {"ardupilot", "px4"}
+        Personality: HEARTBEAT autopilot 3 / 12, modes, mission and command quirks.
+    speedup : float
+        Simulated time = wall time * speedup (> 0).
+    home : (lat, lon, alt AMSL), optional
+        Default: ArduPilot SITL's CMAC field or PX4 SITL's Zurich home.
+    capacity : int, optional
+        Mission items held (default 650 ArduPilot, 65534 PX4).
+    boot_seconds, prearm_seconds : float
+        Wall seconds of MAV_STATE_BOOT (missions refused with NO_SPACE) and of refused arming.
+    cruise_speed, climb_speed : float
+        m/s of simulated time, horizontal and vertical.
+    upload_timeout, request_resend : float
+        Wall seconds before an idle upload is cancelled / an item request is re-sent.
+    signing_key : bytes, optional
+        32-byte MAVLink 2 secret: sign output, ignore unsigned or wrongly signed input.
+    attack : callable ``(seq, sim_time) -> bool``, optional
+        Evaluated when each NAV leg starts (:mod:`mission.vehicle_execution`).
+    countermeasure : Countermeasure, optional
+        Default relay 0 (ArduPilot) / actuator 1 (PX4).
+    relay_count : int, optional
+        Configured relays (default 6 ArduPilot, 0 PX4, whose relay commands are unsupported).
+    system_id, component_id : int
+        Our MAVLink ids (default 1, 1).
+    position_rate : float
+        Minimum GLOBAL_POSITION_INT rate in Hz (scaled up with speedup, at most 50 Hz).
+
+    Raises
+    ------
+    VehicleError
+        A bad option (personality, speedup, key length, listen URL).
+    """
+
+    def __init__(self, listen: str = DEFAULT_LISTEN, *, autopilot: str = "ardupilot",
+                 speedup: float = 1.0, home: tuple[float, float, float] | None = None,
+                 capacity: int | None = None, boot_seconds: float = 0.5,
+                 prearm_seconds: float = 1.0, cruise_speed: float = 10.0, climb_speed: float = 3.0,
+                 upload_timeout: float = 8.0, request_resend: float = 1.0,
+                 signing_key: bytes | None = None, attack: AttackHook | None = None,
+                 countermeasure: Countermeasure | None = None, relay_count: int | None = None,
+                 system_id: int = 1, component_id: int = 1, position_rate: float = 10.0):
+        if autopilot not in PERSONALITIES:
+            raise VehicleError(f"autopilot must be one of {', '.join(PERSONALITIES)}, not {autopilot!r}")
+        if not speedup > 0:
+            raise VehicleError(f"speedup must be > 0, got {speedup}")
+        if signing_key is not None and len(signing_key) != 32:
+            raise VehicleError(f"signing key must be 32 bytes, got {len(signing_key)}")
+        if cruise_speed <= 0 or climb_speed <= 0:
+            raise VehicleError(f"cruise_speed and climb_speed must be > 0, got {cruise_speed}, {climb_speed}")
+        if home is not None and (len(home) != 3 or not all(map(math.isfinite, home))
+                                 or not (-90 <= home[0] <= 90 and -180 <= home[1] <= 180)):
+            raise VehicleError(f"home must be (lat, lon, alt AMSL) in range, got {home!r}")
+        self.kind, self.host, self._requested_port = parse_listen(listen)
+        self.personality = PERSONALITIES[autopilot]
+        if capacity is not None and capacity < 1:
+            raise VehicleError(f"capacity must be >= 1, got {capacity}")
+        self.speedup = float(speedup)
+        self.system_id, self.component_id = int(system_id), int(component_id)
+        self.signing_key = bytes(signing_key) if signing_key is not None else None
+        self.autopilot = Autopilot(self.personality, self, home=home,
+                                   limits=SpeedLimits(cruise_speed, climb_speed), attack=attack,
+                                   countermeasure=countermeasure, relay_count=relay_count,
+                                   boot_seconds=boot_seconds, prearm_seconds=prearm_seconds)
+        self._mission = MissionServer(self, capacity=capacity or self.personality.capacity,
+                                      upload_timeout=upload_timeout, request_resend=request_resend)
+        self._commands = CommandServer(self)
+        self._telemetry = Telemetry(self, speedup=self.speedup, position_rate=position_rate)
+        self.capacity = self._mission.capacity
+        self.errors: list[str] = []
+        self.rejected_packets = 0
+        self._lock = threading.RLock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._conn: Any = None
+        self.port: int | None = None
+        self._t0 = 0.0
+        self._mc_dirty = False
+        self._ready_sent = False
+
+    # ------------------------------------------------------------------ addresses
+    @property
+    def address(self) -> str:
+        """The pymavlink URL we listen on (actual port once started)."""
+        return f"{self.kind}:{self.host}:{self.port if self.port is not None else self._requested_port}"
+
+    @property
+    def connect_url(self) -> str:
+        """The URL a pymavlink GCS connects with (``udpout:`` / ``tcp:``)."""
+        scheme = "udpout" if self.kind == "udpin" else "tcp"
+        return f"{scheme}:{self.host}:{self.port}"
+
+    @property
+    def mavsdk_url(self) -> str:
+        """The URL MAVSDK's ``add_any_connection`` connects with."""
+        scheme = "udpout" if self.kind == "udpin" else "tcpout"
+        return f"{scheme}://{self.host}:{self.port}"
+
+    @property
+    def mav(self) -> Any:
+        """pymavlink's MAVLink encoder/sender of the open connection."""
+        return self._conn.mav
+
+    # ------------------------------------------------------------------ lifecycle
+    def _open(self) -> None:
+        if self._conn is not None:
+            raise VehicleError(f"vehicle on {self.address} is already running")
+        url = f"{self.kind}:{self.host}:{self._requested_port}"
+        try:
+            conn = mavutil.mavlink_connection(url, source_system=self.system_id,
+                                              source_component=self.component_id)
+        except OSError as exc:
+            raise VehicleError(f"cannot listen on {url}: {exc.strerror or exc}") from None
+        sock = conn.port if self.kind == "udpin" else conn.listen
+        self.port = sock.getsockname()[1]
+        if self.signing_key is not None:
+            conn.setup_signing(self.signing_key, sign_outgoing=True,
+                               allow_unsigned_callback=_reject_unsigned, link_id=0)
+        self._conn = conn
+        self._stop.clear()
+        self._t0 = time.monotonic()
+
+    def _close(self) -> None:
+        conn, self._conn = self._conn, None
+        if conn is not None:
+            try:
+                conn.close()
+            except OSError:
+                pass
+
+    def start(self) -> "Vehicle":
+        """Bind and run the vehicle in a background thread; returns self."""
+        self._open()
+        self._thread = threading.Thread(target=self._thread_main, name=f"vehicle-{self.port}",
+                                        daemon=True)
+        self._thread.start()
+        return self
+
+    def _thread_main(self) -> None:
+        try:
+            self._loop()
+        except Exception as exc:  # pragma: no cover - the loop itself failing
+            self.errors.append(f"vehicle loop stopped: {type(exc).__name__}: {exc}")
+        finally:
+            self._close()
+
+    def stop(self, timeout: float = 5.0) -> None:
+        """Stop the vehicle's thread (or a ``run()`` in another thread) and close the port."""
+        self._stop.set()
+        thread, self._thread = self._thread, None
+        if thread is not None and thread is not threading.current_thread():
+            thread.join(timeout)  # the thread closes the port itself
+
+    def run(self, ready: Callable[["Vehicle"], None] | None = None) -> None:
+        """Run in the calling thread until :meth:`stop` (or Ctrl-C, which ends it cleanly);
+        ``ready(self)`` is called once the port is bound (:attr:`port` known)."""
+        self._open()
+        try:
+            if ready is not None:
+                ready(self)
+            self._loop()
+        except KeyboardInterrupt:
+            pass
+        finally:
+            self._close()
+
+    def __enter__(self) -> "Vehicle":
+        return self.start()
+
+    def __exit__(self, *exc: Any) -> None:
+        self.stop()
+
+    # ------------------------------------------------------------------ main loop
+    def _loop(self) -> None:
+        conn = self._conn
+        next_due = time.monotonic()
+        while not self._stop.is_set():
+            timeout = min(0.005, max(0.0, next_due - time.monotonic()))
+            try:
+                readable, _, _ = select.select([conn.fd], [], [], timeout)
+            except (OSError, ValueError):
+                if self._stop.is_set():
+                    break
+                raise
+            with self._lock:
+                now = time.monotonic()
+                if readable:
+                    self._drain(now)
+                next_due = self._update(now)
+
+    def _drain(self, now: float) -> None:
+        for _ in range(1000):
+            try:
+                m = self._conn.recv_msg()
+            except (OSError, ValueError) as exc:  # a broken TCP peer, say
+                self._error(f"receive failed: {exc}")
+                return
+            if m is None:
+                return
+            try:
+                self._dispatch(m, now)
+            except Exception as exc:  # never let one message kill the vehicle
+                self._error(f"{m.get_type()}: {type(exc).__name__}: {exc}")
+
+    def _dispatch(self, m: Any, now: float) -> None:
+        t = m.get_type()
+        if t == "BAD_DATA":
+            self.rejected_packets += 1  # corrupt, or unsigned / wrongly signed when signing
+            return
+        peer = (m.get_srcSystem(), m.get_srcComponent())
+        if peer == (self.system_id, self.component_id):
+            return
+        ts = getattr(m, "target_system", 0)
+        tc = getattr(m, "target_component", 0)
+        if ts not in (0, self.system_id) or tc not in (0, self.component_id):
+            return
+        if t in MissionServer.HANDLED:
+            self._mission.handle(m, peer, now)
+        elif t in CommandServer.HANDLED:
+            self._commands.handle(m, peer, now)
+
+    def _update(self, now: float) -> float:
+        ap = self.autopilot
+        ap.wall_elapsed = now - self._t0
+        dt = ap.wall_elapsed * self.speedup - ap.sim_time
+        if dt > 0:
+            ap.advance(dt)
+        if not self._ready_sent and not ap.booting:
+            self._ready_sent = True
+            name = "ArduCopter V4.7.0 (sim)" if self.personality.name == "ardupilot" else "PX4 v1.15.0 (sim)"
+            self.statustext(SEV_INFO, f"{name} ready")
+        self._mission.tick(now)
+        if self._mc_dirty:
+            self.send_mission_current()
+        return self._telemetry.tick(now)
+
+    def _error(self, text: str) -> None:
+        self.errors.append(text)
+        self.autopilot.event("ERROR", None, text)
+        try:
+            self.statustext(SEV_ERROR, text)
+        except Exception:
+            pass
+
+    # ------------------------------------------------------------------ Sink (autopilot reports)
+    def statustext(self, severity: int, text: str) -> None:
+        """Send a STATUSTEXT (truncated to 50 bytes)."""
+        self.mav.statustext_send(severity, text.encode("utf-8")[:50])
+
+    def named_int(self, name: str, value: int) -> None:
+        """Send a NAMED_VALUE_INT (name up to 10 characters)."""
+        self.mav.named_value_int_send(int(self.autopilot.sim_time * 1000) & 0xFFFFFFFF,
+                                      name.encode("ascii")[:10], int(value))
+
+    def item_reached(self, seq: int) -> None:
+        """Send MISSION_ITEM_REACHED (once per NAV item)."""
+        self.mav.mission_item_reached_send(int(seq))
+
+    def mission_current_changed(self) -> None:
+        """Queue a MISSION_CURRENT for the end of this loop iteration."""
+        self._mc_dirty = True
+
+    def send_mission_current(self) -> None:
+        """Send MISSION_CURRENT now."""
+        self._mc_dirty = False
+        self._telemetry.senders[MISSION_CURRENT]()
+
+    def set_message_interval(self, msg_id: int, interval_us: float) -> bool:
+        """``MAV_CMD_SET_MESSAGE_INTERVAL`` (wall-clock interval)."""
+        return self._telemetry.set_interval(msg_id, interval_us)
+
+    def can_send_message(self, msg_id: int) -> bool:
+        """Whether ``MAV_CMD_REQUEST_MESSAGE`` can be served for ``msg_id``."""
+        return msg_id in self._telemetry.senders
+
+    def send_message_by_id(self, msg_id: int) -> None:
+        """Send one message by id (REQUEST_MESSAGE)."""
+        self._telemetry.senders[msg_id]()
+
+    # ------------------------------------------------------------------ thread-safe accessors
+    @property
+    def actuator_log(self) -> list[ActuatorRecord]:
+        """Every relay/servo/actuator setting executed, in order (a copy)."""
+        with self._lock:
+            return list(self.autopilot.actuator_log)
+
+    @property
+    def event_log(self) -> list[VehicleEvent]:
+        """Every event (ARMED, REACHED, ATTACK, DETECTED, LANDED, ...), in order (a copy)."""
+        with self._lock:
+            return list(self.autopilot.event_log)
+
+    def state(self) -> VehicleState:
+        """A snapshot of mode, arming, position, mission progress and outputs."""
+        with self._lock:
+            ap = self.autopilot
+            lat, lon, alt, rel = ap.position()
+            return VehicleState(ap.sim_time, ap.mode.name, ap.armed, self._telemetry.system_status(),
+                                lat, lon, alt, rel, tuple(ap.kin.velocity), ap.on_ground,
+                                ap.current, len(ap.items), ap.mission_state(),
+                                ap.outputs.snapshot())
+
+    def mission(self) -> list[StoredItem]:
+        """The stored mission as a download would show it."""
+        with self._lock:
+            return self._mission.download_items()
+
+    def wait(self, predicate: Callable[[VehicleState], bool], timeout: float) -> bool:
+        """Poll :meth:`state` until ``predicate`` holds; False after ``timeout`` wall seconds."""
+        end = time.monotonic() + timeout
+        while True:
+            if predicate(self.state()):
+                return True
+            if time.monotonic() >= end:
+                return False
+            time.sleep(0.005)
+
+    def logs(self) -> dict:
+        """Actuator and event logs as JSON-ready data."""
+        with self._lock:
+            return {"autopilot": self.personality.name, "speedup": self.speedup,
+                    "home": list(self.autopilot.home),
+                    "countermeasure": {"kind": self.autopilot.countermeasure.kind,
+                                       "index": self.autopilot.countermeasure.index},
+                    "actuator_log": [r.to_dict() for r in self.autopilot.actuator_log],
+                    "event_log": [e.to_dict() for e in self.autopilot.event_log]}
+
+    def dump_logs(self, path: str | os.PathLike) -> None:
+        """Write :meth:`logs` to a JSON file."""
+        with open(path, "w", encoding="utf-8") as f:
+            json.dump(self.logs(), f, indent=1)
+
+
+def __getattr__(name: str) -> Any:  # PEP 562: the CLI glue lives in mission.vehicle_cli
+    if name in ("run_vehicle", "add_arguments", "run_from_args", "main"):
+        from mission import vehicle_cli
+        return getattr(vehicle_cli, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+if __name__ == "__main__":
+    from mission.vehicle_cli import main as _main
+
+    sys.exit(_main())
