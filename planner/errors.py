@@ -99,3 +99,25 @@ class VehicleError(SecureRouteError, ValueError):
     (not loopback, not a listening form), port in use, bad option (personality, speedup, key)."""
 
     exit_code = 2
+
+
+# --- batches (``secure-route batch``); added by the batch helper (I) ----------------------------
+
+
+class BatchError(SecureRouteError, ValueError):
+    """A batch file (TOML) or a job list is invalid.
+
+    The message names the file, the job (its ``[[job]]`` number and name) and the key, e.g.
+    ``missions/batch-x.toml: job 3 ('fig-r1'): sweep.r1[1]: must be a number, got string 'x'``.
+    """
+
+    exit_code = 2
+
+    def __init__(self, message: str, *, path: str | None = None, job: str | None = None,
+                 key: str | None = None):
+        self.path = path
+        self.job = job
+        self.key = key
+        self.problem = message
+        parts = [p for p in (path, job, key) if p]
+        super().__init__(": ".join(parts + [message]))
