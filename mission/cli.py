@@ -23,7 +23,7 @@ from typing import Sequence
 
 from planner.errors import SecureRouteError
 
-COMMAND_MODULES = ("mission.cmd_plan",)
+COMMAND_MODULES = ("mission.cmd_plan", "mission.cmd_fly")
 
 
 def build_parser() -> argparse.ArgumentParser:
