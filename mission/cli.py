@@ -23,7 +23,7 @@ from typing import Sequence
 
 from planner.errors import SecureRouteError
 
-COMMAND_MODULES = ("mission.cmd_plan", "mission.cmd_fly")
+COMMAND_MODULES = ("mission.cmd_plan", "mission.cmd_link", "mission.cmd_fly", "mission.cmd_batch")
 
 
 def build_parser() -> argparse.ArgumentParser:

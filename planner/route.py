@@ -19,7 +19,18 @@ from .edge_game import EdgeGameResult, edge_game_table, solve_edge_game
 from .meta_game import MetaGameResult, solve_meta_game
 from .roadmap import Roadmap
 
-__all__ = ["EdgeCosts", "SampledPath", "SecureRoute", "edge_costs", "solve"]
+__all__ = ["EdgeCosts", "SampledPath", "SecureRoute", "edge_costs", "seed_streams", "solve"]
+
+
+def seed_streams(seed: int) -> tuple[np.random.SeedSequence, np.random.SeedSequence,
+                                     np.random.SeedSequence]:
+    """The three independent random streams of one sortie seed: (path, defender, attacker).
+
+    ``plan --seed N``, ``export``, ``upload`` and ``fly --seed N`` all draw the path from the
+    first stream, so the same seed names the same path everywhere; the scheduler's per-stage
+    draws use the second, the attacker (unless given its own seed) the third.
+    """
+    return tuple(np.random.SeedSequence(int(seed)).spawn(3))  # type: ignore[return-value]
 
 
 @dataclass(frozen=True, eq=False)
@@ -104,8 +115,15 @@ class SecureRoute:
         return game.result(int(self.roadmap.stages[edge]))
 
     # -- drawing the path to fly -------------------------------------------------------------
-    def sample(self, rng: np.random.Generator | int | None = None) -> SampledPath:
-        """Draw the path to fly from the defender's equilibrium mix (the secure mixed route)."""
+    def sample(self, rng: np.random.Generator | np.random.SeedSequence | int | None = None
+               ) -> SampledPath:
+        """Draw the path to fly from the defender's equilibrium mix (the secure mixed route).
+
+        ``rng`` is a Generator or a SeedSequence; an int is a *sortie seed*: the path stream of
+        :func:`seed_streams` is used, as ``fly --seed`` does.
+        """
+        if isinstance(rng, (int, np.integer)) and not isinstance(rng, bool):
+            rng = seed_streams(int(rng))[0]
         rng = np.random.default_rng(rng)
         probs = np.clip(np.asarray(self.meta.path_probabilities, dtype=float), 0.0, None)
         probs = probs / probs.sum()
