@@ -1,0 +1,162 @@
+"""The scaling exact meta-game solver: double oracle over paths and attack sets.
+
+A restricted game (a few paths P' x a few attack sets A') is solved by LP; then each player's
+best response to the other's restricted mix in the *full* game is computed:
+
+- defender: the shortest s-t path with weights ``m_e + delta_e q_e`` where ``q_e = P(e
+  attacked)`` (``= (1 - q_e) m_e + q_e w_e >= 0``): one scipy csgraph Dijkstra from the source,
+  stopped at the restricted game's best path length (``limit``), on a CSR matrix built once
+  and patched in place at the few attacked edges;
+- attacker: the top-B edges by ``delta_e x_e`` where ``x_e = P(e on the path)``.
+
+Their values bound the game value: ``lower = dist_q(s, t) <= W_NE <= m.x + topB(delta x) =
+upper``. New best responses join the restricted game until ``upper - lower <= tol * max(1,
+|value|)``. Seeded with Algorithm 1's path and its worst attack. Exact (both bounds are attained
+by the returned mixes), and each round costs one Dijkstra plus one small LP.
+
+References
+----------
+S. Banik, S. D. Bopardikar, Eq. (MGZS-sol), Algorithm 1 (seed);
+H. B. McMahan, G. Gordon, A. Blum, "Planning in the presence of cost functions controlled by an
+adversary", ICML 2003 (double oracle).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from .costgraph import CostGraph, ShortestPathOracle
+from .enumerate import solve_matrix_lp
+from .errors import MetaGameError
+from .meta_result import MetaGameResult, attacker_best_response, budget_semantics, \
+    defender_best_response, make_result, marginals_of, require_nonnegative_attacked, usage_of
+
+__all__ = ["double_oracle_meta_game"]
+
+
+def double_oracle_meta_game(graph: CostGraph, *, budget: int = 1, tol: float = 1e-9,
+                            max_rounds: int = 1000) -> MetaGameResult:
+    """Exact meta-game equilibrium by double oracle.
+
+    Parameters
+    ----------
+    graph : CostGraph
+        Needs ``w_e >= 0``; with some ``delta_e < 0`` also a decidable attackable set.
+    budget : int
+        Attack budget B.
+    tol : float
+        Stop when ``upper - lower <= tol * max(1, |value|)``.
+    max_rounds : int
+        Round limit (status 1 if reached; the bounds are still certified).
+
+    Returns
+    -------
+    MetaGameResult
+        ``solver="double-oracle"``, ``rounds`` = restricted games solved.
+
+    Raises
+    ------
+    MetaGameError
+        ``w_e < 0`` or undecidable attackable set.
+
+    References
+    ----------
+    Eq. (MGZS-sol); Algorithm 1 (seed).
+    """
+    from .heuristic import _algorithm1
+
+    t0 = time.perf_counter()
+    if int(max_rounds) < 1:
+        raise MetaGameError(f"double oracle: max_rounds must be >= 1, got {max_rounds!r}")
+    require_nonnegative_attacked(graph, "double-oracle")
+    B, att = budget_semantics(graph, budget)
+    (hedges, _, hval), _ = _algorithm1(graph, budget)
+    heur = (graph.node_path(hedges), hedges, hval)
+    m, delta = graph.nominal, graph.delta
+    # Every restricted game contains Algorithm 1's path, so its value (and the restricted
+    # best path length under the attacker's mix, which bounds each Dijkstra) is <= ub, what
+    # that path concedes in the full game. A path beating ub under some mix has floor cost
+    # sum min(m_e, w_e) <= ub: the oracle only needs the arcs of that ellipse (exact pruning).
+    gain0, a_seed = attacker_best_response(graph, {e: 1.0 for e in hedges}, B, att,
+                                           known=hedges)
+    ub = float(m[list(hedges)].sum()) + gain0
+    oracle = ShortestPathOracle(graph, m, graph.ellipse_arcs(ub, att))
+
+    paths: list[tuple[int, ...]] = []
+    pcost: list[float] = []          # m(pi)
+    pindex: dict[tuple[int, ...], int] = {}
+    known: list[int] = []            # edges of the restricted paths (attackable), first seen
+    known_set: set[int] = set()
+    attacks: list[tuple[int, ...]] = []
+    aindex: dict[tuple[int, ...], int] = {}
+    W = np.zeros((0, 0))
+
+    def add_path(p: tuple[int, ...]) -> None:
+        nonlocal W
+        pindex[p] = len(paths)
+        paths.append(p)
+        pcost.append(float(m[list(p)].sum()))
+        for e in p:
+            if e not in known_set:
+                known_set.add(e)
+                known.append(e)
+        ps = set(p)
+        row = np.array([pcost[-1] + sum(float(delta[e]) for e in a if e in ps) for a in attacks])
+        W = np.vstack([W, row.reshape(1, len(attacks))])
+
+    def add_attack(a: tuple[int, ...]) -> None:
+        nonlocal W
+        aindex[a] = len(attacks)
+        attacks.append(a)
+        col = np.array([pcost[i] + sum(float(delta[e]) for e in a if e in set(p))
+                        for i, p in enumerate(paths)])
+        W = np.hstack([W, col[:, None]])
+
+    add_path(tuple(hedges))
+    add_attack(a_seed)
+
+    status, rounds = 1, 0
+    best = None
+    scale_tol = tol
+    while rounds < max_rounds:
+        rounds += 1
+        y, z, v, _, _ = solve_matrix_lp(W)
+        x = usage_of(paths, y)
+        gain, abr = attacker_best_response(graph, x, B, att, known=known)
+        upper = float(sum(m[e] * xe for e, xe in x.items())) + gain
+        q = marginals_of(attacks, z)
+        # the restricted game's best path under q bounds dist(s, t): Dijkstra stops there
+        bound = min(pcost[i] + sum(float(delta[e]) * q[e] for e in p if e in q)
+                    for i, p in enumerate(paths))
+        lower, pbr = defender_best_response(oracle, q,
+                                            limit=bound + 1e-9 * max(1.0, abs(bound)))
+        best = (y, z, v, lower, upper)
+        scale_tol = tol * max(1.0, abs(v))
+        if upper - lower <= scale_tol:
+            status = 0
+            break
+        grew = False
+        if pbr not in pindex:
+            add_path(pbr)
+            grew = True
+        if abr not in aindex:
+            add_attack(abr)
+            grew = True
+        if not grew:
+            status = 2
+            break
+    y, z, v, lower, upper = best
+    msg = {0: "bounds closed", 1: f"round limit {max_rounds} reached",
+           2: "stalled: best responses already in the restricted game (LP precision)"}[status]
+    msg = (f"double oracle: {rounds} rounds, {len(paths)} paths x {len(attacks)} attack sets "
+           f"({'exact attackable set' if att is not None else 'at-most-B game'}), {msg}, "
+           f"gap {upper - lower:.3g}")
+    if not np.isfinite(lower) or not np.isfinite(upper):
+        raise MetaGameError("double oracle: non-finite bounds")
+    return make_result(graph, solver="double-oracle", value=min(max(v, lower), upper),
+                       path_edges=paths, path_probs=y, attacks=attacks, attack_probs=z,
+                       heuristic=heur, budget=budget, rounds=rounds, lower=lower,
+                       upper=upper, status=status, message=msg,
+                       seconds=time.perf_counter() - t0)
