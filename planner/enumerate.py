@@ -152,11 +152,23 @@ def meta_game_matrix(graph: CostGraph, paths: Sequence[Sequence[int]],
     Eq. (meta-game_W_matrix).
     """
     E = graph.n_edges
+    if len(paths) * E <= 1_000_000 and len(attacks) * E <= 1_000_000:
+        # small games (the Tables' roadmaps): dense incidence, no sparse-matrix overhead
+        Pd = _dense_incidence(paths, E)
+        Ad = _dense_incidence(attacks, E)
+        return (Pd * graph.delta[None, :]) @ Ad.T + (Pd @ graph.nominal)[:, None]
     P = _incidence(paths, E)
     A = _incidence(attacks, E)
     base = P @ graph.nominal
     W = (P.multiply(graph.delta[None, :]).tocsr() @ A.T.tocsc()).toarray()
     return W + base[:, None]
+
+
+def _dense_incidence(sets: Sequence[Sequence[int]], E: int) -> np.ndarray:
+    m = np.zeros((len(sets), E))
+    for i, s in enumerate(sets):
+        m[i, list(s)] = 1.0  # a set holds an edge once
+    return m
 
 
 def _incidence(sets: Sequence[Sequence[int]], E: int) -> sp.csr_array:
