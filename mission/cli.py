@@ -23,7 +23,8 @@ from typing import Sequence
 
 from planner.errors import SecureRouteError
 
-COMMAND_MODULES = ("mission.cmd_plan", "mission.cmd_link", "mission.cmd_fly", "mission.cmd_batch")
+COMMAND_MODULES = ("mission.cmd_plan", "mission.cmd_link", "mission.cmd_fly", "mission.cmd_batch",
+                   "mission.cmd_replay")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -3,7 +3,10 @@
 A recording opens ready to read: the roadmap in 3D (ENU metres) and on the map (explicit zoom:
 map tiles may not load, points must still be in view), the per-stage policies and values of the
 edge-games (Eq. V_k - lvl1) on the ``stage`` timeline, the secure mixed route's bar charts
-(Eq. MGZS-sol) with their legend, and the event log. The flight recorder passes extra panels.
+(Eq. MGZS-sol) with their legend, and the event log. The flight recorder passes extra panels
+(:func:`flight_panels`: P(defend) in force and the countermeasure, running cost, stage and switch
+log); a flight without a roadmap (a tlog replayed alone) gets :func:`flight_blueprint`; a Monte
+Carlo batch adds :func:`simulation_panels`.
 """
 
 from __future__ import annotations
@@ -16,7 +19,8 @@ import rerun.blueprint as rrb
 
 from . import entities as ent
 
-__all__ = ["build_blueprint", "map_zoom", "shown_policy_edges", "MAX_SHOWN_POLICIES"]
+__all__ = ["build_blueprint", "map_zoom", "shown_policy_edges", "MAX_SHOWN_POLICIES",
+           "flight_panels", "flight_blueprint", "simulation_panels"]
 
 MAX_SHOWN_POLICIES = 12     # edges whose series the default policy views show
 
@@ -113,3 +117,62 @@ def build_blueprint(route, *, policy_edges: Sequence[int] | None = None,
     if flight_panels:
         columns.append(rrb.Vertical(*flight_panels))
     return rrb.Blueprint(rrb.Horizontal(*columns), collapse_panels=True)
+
+
+def flight_panels() -> list:
+    """The flight recorder's views (third column of :func:`build_blueprint`).
+
+    P(defend) of the policy in force (y_k*(l), Eq. V_k - lvl1) with the countermeasure state
+    commanded, the running cost, and the per-stage / per-switch log. Plotted against the
+    timeline selected in the viewer (``flight_time`` or the global ``stage`` counter).
+    """
+    return [
+        rrb.TimeSeriesView(origin=f"/{ent.FLIGHT}",
+                           contents=[f"+ /{ent.FLIGHT_DEFEND}", f"+ /{ent.FLIGHT_SWITCH}"],
+                           name="P(defend) in force, countermeasure",
+                           axis_y=rrb.ScalarAxis(range=(-0.05, 1.1))),
+        rrb.TimeSeriesView(origin=f"/{ent.FLIGHT}", contents=[f"+ /{ent.FLIGHT_COST}"],
+                           name="running cost"),
+        rrb.TextLogView(origin=f"/{ent.FLIGHT}",
+                        contents=[f"+ /{ent.FLIGHT_STAGES}", f"+ /{ent.FLIGHT_SWITCHES}"],
+                        name="stages and switches"),
+        rrb.TextDocumentView(origin=f"/{ent.FLIGHT_SUMMARY}", name="flight"),
+    ]
+
+
+def flight_blueprint(lat: np.ndarray, lon: np.ndarray,
+                     panels: Sequence[rrb.Container | rrb.View] = ()) -> rrb.Blueprint:
+    """Layout of a flight recording without a roadmap (``replay FLIGHT.tlog`` alone).
+
+    Parameters
+    ----------
+    lat, lon : degrees of the points the map must show (mission waypoints, positions).
+    panels : views of the second column (default :func:`flight_panels`).
+
+    Returns
+    -------
+    rerun.blueprint.Blueprint
+    """
+    spatial = rrb.Vertical(
+        rrb.Spatial3DView(origin=f"/{ent.WORLD}", name="flight (ENU from home, m)"),
+        rrb.MapView(origin=f"/{ent.MAP}", name="map (WGS84)", zoom=map_zoom(lat, lon)),
+        row_shares=[1.0, 1.0])
+    side = rrb.Vertical(*(list(panels) or flight_panels()),
+                        rrb.TextLogView(origin=f"/{ent.EVENTS}", name="events"))
+    return rrb.Blueprint(rrb.Horizontal(spatial, side), collapse_panels=True)
+
+
+def simulation_panels() -> list:
+    """Views of a Monte Carlo recording (``simulate --rrd``): the cost histogram, per-edge
+    empirical attacked cost next to w_e (Eq. edge_weight), and the per-sortie cost series with
+    its running mean (to compare with W_NE, Eq. MGZS-sol)."""
+    return [
+        rrb.BarChartView(origin=f"/{ent.SIM_HISTOGRAM}", name="sortie cost histogram"),
+        rrb.Horizontal(rrb.BarChartView(origin=f"/{ent.SIM_EMPIRICAL}",
+                                        name="mean attacked cost (empirical)"),
+                       rrb.BarChartView(origin=f"/{ent.SIM_WE}", name="w_e (edge-game V_0)")),
+        rrb.TimeSeriesView(origin=f"/{ent.SIMULATION}",
+                           contents=[f"+ /{ent.SIM_COSTS}", f"+ /{ent.SIM_MEAN}"],
+                           name="cost per sortie, running mean"),
+        rrb.TextDocumentView(origin=f"/{ent.SIM_SUMMARY}", name="simulation"),
+    ]

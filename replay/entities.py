@@ -17,8 +17,25 @@ this module, so the layout of a recording is defined once:
 ``policy/<u>-<v>/defend``      Scalars on the ``stage`` timeline: y_k*[D], k = 1..K_e
 ``policy/<u>-<v>/attack``      Scalars: z_k*[A], k = 1..K_e
 ``policy/<u>-<v>/value``       Scalars: V_k, k = 0..K_e (Eq. V_k - lvl1)
-``events``                     TextLog
+``events``                     TextLog (flights: every FlightEvent, ATTACK = ERROR, DETECTED = WARN)
 =============================  ====================================================================
+
+Flight recordings (``replay.flight``) add, on the ``flight_time`` (duration s) and ``stage``
+(global stage counter along the flown path, 1 = first stage) timelines:
+
+================================  =================================================================
+``world/vehicle``                 Points3D, the vehicle (ENU m; ``/trail/<n>``: LineStrips3D pieces)
+``world/flight/stage``            LineStrips3D, the stage leg being flown, label edge + k
+``world/flight/attacks``          Points3D, where attacks were reported (``/detections`` likewise)
+``map/vehicle``, ``map/flight/…`` the same as GeoPoints / GeoLineStrings
+``flight/defend``                 Scalars, P(defend) of the policy in force, y_k*(l)
+``flight/countermeasure``         Scalars 0/1, each countermeasure switch commanded
+``flight/switches``               TextLog, each switch: command and ack
+``flight/stages``                 TextLog, each stage: edge, k, P(defend), decision, outcome, cost
+``flight/cost``                   Scalars, running cost (field accounting)
+``flight/summary``                TextDocument, the flight's result
+``simulation/...``                Monte Carlo (``replay.simulation``), ``sortie`` timeline
+================================  =================================================================
 """
 
 from __future__ import annotations
@@ -35,6 +52,12 @@ __all__ = [
     "MAP_WAYPOINTS", "MAP_VEHICLE",
     "ROUTE", "ROUTE_PATHS", "ROUTE_ATTACKS", "ROUTE_LEGEND", "POLICY", "EVENTS", "FLIGHT",
     "POLICY_SERIES", "edge_names", "policy_entity",
+    "WORLD_TRAIL", "MAP_TRAIL", "WORLD_STAGE", "MAP_STAGE", "WORLD_FLIGHT_ATTACKS",
+    "WORLD_FLIGHT_DETECTIONS", "MAP_FLIGHT_ATTACKS", "MAP_FLIGHT_DETECTIONS", "FLIGHT_DEFEND",
+    "FLIGHT_SWITCH", "FLIGHT_SWITCHES", "FLIGHT_STAGES", "FLIGHT_COST", "FLIGHT_SUMMARY",
+    "SORTIE_TIMELINE", "SIMULATION", "SIM_HISTOGRAM", "SIM_EMPIRICAL", "SIM_WE", "SIM_COSTS",
+    "SIM_MEAN", "SIM_SUMMARY", "trail_entity", "VEHICLE_COLOR", "DETECT_COLOR", "SWITCH_COLOR",
+    "COST_COLOR",
     "color_ramp", "USE_LOW", "USE_HIGH", "ATTACK_COLOR", "HEURISTIC_COLOR", "SAMPLED_COLOR",
     "NODE_COLOR", "START_COLOR", "GOAL_COLOR", "DEFEND_COLOR", "VALUE_COLOR",
 ]
@@ -71,6 +94,38 @@ FLIGHT = "flight"                     # root of the flight recorder's panels
 
 POLICY_SERIES = ("defend", "attack", "value")
 
+# -- flight recordings (replay.flight) ----------------------------------------------------------
+WORLD_TRAIL = "world/vehicle/trail"
+MAP_TRAIL = "map/vehicle/trail"
+WORLD_STAGE = "world/flight/stage"
+MAP_STAGE = "map/flight/stage"
+WORLD_FLIGHT_ATTACKS = "world/flight/attacks"
+WORLD_FLIGHT_DETECTIONS = "world/flight/detections"
+MAP_FLIGHT_ATTACKS = "map/flight/attacks"
+MAP_FLIGHT_DETECTIONS = "map/flight/detections"
+FLIGHT_DEFEND = "flight/defend"
+FLIGHT_SWITCH = "flight/countermeasure"
+FLIGHT_SWITCHES = "flight/switches"
+FLIGHT_STAGES = "flight/stages"
+FLIGHT_COST = "flight/cost"
+FLIGHT_SUMMARY = "flight/summary"
+
+# -- simulation recordings (replay.simulation) --------------------------------------------------
+SORTIE_TIMELINE = "sortie"            # sortie number 1..N of a Monte Carlo batch
+SIMULATION = "simulation"
+SIM_HISTOGRAM = "simulation/cost_histogram"
+SIM_EMPIRICAL = "simulation/edges/empirical"
+SIM_WE = "simulation/edges/w_e"
+SIM_COSTS = "simulation/sortie_cost"
+SIM_MEAN = "simulation/running_mean"
+SIM_SUMMARY = "simulation/summary"
+
+
+def trail_entity(root: str, piece: int) -> str:
+    """``<root>/<piece>`` (zero-padded): one piece of the vehicle's trail (``WORLD_TRAIL`` or
+    ``MAP_TRAIL``). Pieces hold a bounded number of points, so a trail is never re-logged whole."""
+    return f"{root}/{int(piece):05d}"
+
 # -- colours (RGBA, sRGB) -------------------------------------------------------------------------
 USE_LOW = (90, 90, 100, 255)          # an edge the defender never uses
 USE_HIGH = (40, 200, 255, 255)        # an edge on every path of the mix
@@ -82,6 +137,10 @@ START_COLOR = (60, 220, 90, 255)
 GOAL_COLOR = (255, 215, 0, 255)
 DEFEND_COLOR = (40, 200, 255, 255)
 VALUE_COLOR = (200, 200, 200, 255)
+VEHICLE_COLOR = (255, 255, 255, 255)
+DETECT_COLOR = (255, 200, 0, 230)
+SWITCH_COLOR = (40, 220, 120, 255)
+COST_COLOR = (255, 140, 60, 255)
 
 
 def _escape(part: str) -> str:

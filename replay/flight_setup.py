@@ -1,0 +1,71 @@
+"""Set-up pieces of a flight recording (:mod:`replay.flight`): the stream of a flight without a
+roadmap (a telemetry log replayed alone: no plan content, :func:`replay.blueprint.flight_blueprint`)
+and the flight's summary text.
+"""
+
+from __future__ import annotations
+
+import os
+import uuid
+from typing import Any
+
+import numpy as np
+import rerun as rr
+
+from . import entities as ent
+from .blueprint import flight_blueprint
+from .errors import ReplayError
+from .recorder import RecordingSetup
+from .viewer import ViewerProcess, spawn_viewer
+
+__all__ = ["flight_only_setup", "summary_text"]
+
+
+def summary_text(r: Any) -> str:
+    """Markdown summary of a FlightResult (the recording's ``flight/summary``)."""
+    state = "completed" if r.completed else "NOT completed"
+    lines = [f"## Flight over '{r.roadmap}': {state}", "",
+             f"path {' -> '.join(map(str, r.path))}, {len(r.stages)} stages, "
+             f"{len(r.missed)} missed, {r.detections} detection(s)", "",
+             f"- cost incurred (field accounting): {r.cost:g}"]
+    for label, v in (("expected on this path (field)", r.expected_field_cost),
+                     ("W_NE (Eq. MGZS-sol)", r.expected_cost)):
+        if np.isfinite(v):
+            lines.append(f"- {label}: {v:.6g}")
+    lines += [f"- autopilot {r.autopilot or '?'}, countermeasure {r.actuator or '?'}"
+             f"{', baked' if r.baked else ''}, end {r.end}",
+             f"- attacker: {r.attacker or '?'}", f"- {r.message}"]
+    return "\n".join(lines)
+
+
+def flight_only_setup(rrd: Any, spawn: bool, viewer: ViewerProcess | None,
+                       mission: Any) -> RecordingSetup:
+    """A recording stream with sinks for a flight without a roadmap (no plan content)."""
+    lat = np.asarray([it.lat for it in mission.items if it.x or it.y] if mission else [])
+    lon = np.asarray([it.lon for it in mission.items if it.x or it.y] if mission else [])
+    blueprint = flight_blueprint(lat, lon)
+    stream = rr.RecordingStream(ent.APPLICATION_ID, recording_id=uuid.uuid4())
+    if not stream.is_enabled():
+        raise ReplayError("rerun logging is disabled (environment RERUN=off): nothing would be "
+                          "recorded")
+    path = None
+    if rrd is not None:
+        path = os.fspath(rrd)
+        parent = os.path.dirname(os.path.abspath(path))
+        if not os.path.isdir(parent):
+            raise ReplayError(f"{path}: cannot write the recording: directory {parent} does not "
+                              "exist")
+        if os.path.isdir(path):
+            raise ReplayError(f"{path}: cannot write the recording: is a directory")
+    spawned = spawn and viewer is None
+    if spawned:
+        viewer = spawn_viewer()
+    sinks = ([rr.FileSink(path)] if path else []) + ([rr.GrpcSink(viewer.url)] if viewer else [])
+    try:
+        stream.set_sinks(*sinks, default_blueprint=blueprint)
+    except Exception as exc:
+        if spawned:
+            viewer.stop()
+        raise ReplayError(f"{path or viewer.url}: cannot attach the recording: "
+                          f"{' '.join(str(exc).split())[:200]}") from None
+    return RecordingSetup(stream=stream, rrd=path, viewer=viewer, policy_edges=())

@@ -1,0 +1,177 @@
+"""Reading MAVLink telemetry logs (.tlog): framing check, messages, the vehicle in them.
+
+A .tlog is a sequence of records: an 8-byte big-endian microsecond timestamp, then one raw
+MAVLink 1 or 2 packet (what ``secure-route fly --tlog``, QGroundControl and MAVProxy write, both
+directions). :func:`check_tlog` walks the framing so that a file cut short or damaged is a
+one-line :class:`~replay.errors.ReplayError` (pymavlink itself skips a cut tail silently);
+:func:`read_messages` reads the packets with pymavlink (``mavutil.mavlink_connection`` on the
+file, MAVLink 2 dialect). The reader is ``mavutil.mavmmaplog``, the class
+``mavutil.mavlink_connection`` picks for an existing .tlog file, opened directly: that function
+guesses from the name (a name with ``:`` can become a UDP socket, a path containing ``/bin/`` is
+executed).
+"""
+
+from __future__ import annotations
+
+import os
+import struct
+from typing import Any
+
+from mission.items import MissionItem
+
+from .errors import ReplayError
+
+__all__ = ["check_tlog", "read_messages", "is_rrd", "mission_item", "find_vehicle", "KEEP"]
+
+KEEP = frozenset({"HEARTBEAT", "GLOBAL_POSITION_INT", "MISSION_CURRENT", "MISSION_ITEM_REACHED",
+                  "STATUSTEXT", "NAMED_VALUE_INT", "COMMAND_LONG", "COMMAND_ACK", "MISSION_COUNT",
+                  "MISSION_ITEM", "MISSION_ITEM_INT", "MISSION_ACK", "MISSION_REQUEST",
+                  "MISSION_REQUEST_INT", "MISSION_REQUEST_LIST"})
+_GCS_TYPE, _INVALID_AUTOPILOT = 6, 8
+
+
+def _mavutil():
+    os.environ["MAVLINK20"] = "1"    # before pymavlink.mavutil is imported: MAVLink 2 dialect
+    from pymavlink import mavutil
+
+    if not mavutil.mavlink.__name__.startswith("pymavlink.dialects.v20"):
+        mavutil.set_dialect(getattr(mavutil, "current_dialect", None) or "ardupilotmega")
+    return mavutil
+
+
+def is_rrd(path: str | os.PathLike) -> bool:
+    """The file starts like a rerun recording (``RRF``), not a telemetry log."""
+    try:
+        with open(os.fspath(path), "rb") as fh:
+            return fh.read(3) == b"RRF"
+    except OSError:
+        return False
+
+
+def check_tlog(path: str | os.PathLike) -> int:
+    """Walk the records of a .tlog (8-byte timestamp + one MAVLink 1/2 packet each).
+
+    Returns
+    -------
+    int : number of records.
+
+    Raises
+    ------
+    ReplayError
+        Missing, empty, not a telemetry log, cut short (truncated) or damaged (one line, with
+        the byte offset).
+    """
+    p = os.fspath(path)
+    if not os.path.exists(p):
+        raise ReplayError(f"{p}: no such file")
+    if os.path.isdir(p):
+        raise ReplayError(f"{p}: is a directory, not a telemetry log")
+    try:
+        with open(p, "rb") as fh:
+            data = fh.read()
+    except OSError as exc:
+        raise ReplayError(f"{p}: cannot read: {exc.strerror}") from None
+    if not data:
+        raise ReplayError(f"{p}: empty file, not a MAVLink telemetry log")
+    off = n = 0
+    size = len(data)
+    while off < size:
+        if size - off < 9:
+            raise _cut(p, off, n)
+        magic = data[off + 8]
+        if magic == 0xFD:
+            if size - off < 18:
+                raise _cut(p, off, n)
+            length = 8 + 12 + data[off + 9] + (13 if data[off + 10] & 1 else 0)
+        elif magic == 0xFE:
+            if size - off < 10:
+                raise _cut(p, off, n)
+            length = 8 + 8 + data[off + 9]
+        else:
+            what = "not a MAVLink telemetry log" if n == 0 else "corrupt telemetry log"
+            raise ReplayError(f"{p}: {what} (record {n + 1} at byte {off} does not hold a "
+                              f"MAVLink packet: byte 0x{magic:02x} where 0xFD/0xFE belongs)")
+        if off + length > size:
+            raise _cut(p, off, n)
+        off += length
+        n += 1
+    if n and struct.unpack(">Q", data[:8])[0] == 0:
+        raise ReplayError(f"{p}: not a timestamped telemetry log (first timestamp is 0)")
+    return n
+
+
+def _cut(p: str, off: int, n: int) -> ReplayError:
+    return ReplayError(f"{p}: truncated telemetry log (record {n + 1} at byte {off} is cut short "
+                       f"after {n} complete records)")
+
+
+def read_messages(path: str, strict: bool = True, keep: frozenset = KEEP) -> list:
+    """(t seconds since the epoch, message) of the types ``keep``, in file order.
+
+    Raises
+    ------
+    ReplayError
+        See :func:`check_tlog` (``strict``); a packet with a bad CRC (``strict``).
+    """
+    if strict:
+        check_tlog(path)
+    elif not os.path.isfile(path):
+        raise ReplayError(f"{path}: no such file")
+    mavutil = _mavutil()
+    try:       # what mavutil.mavlink_connection(path) opens for a .tlog, without its guesses
+        conn = mavutil.mavmmaplog(path)     # (a path containing "/bin/" would be executed!)
+    except Exception as exc:
+        raise ReplayError(f"{path}: cannot open the telemetry log: "
+                          f"{' '.join(str(exc).split())[:200]}") from None
+    out = []
+    try:
+        while True:
+            try:
+                msg = conn.recv_msg()
+            except Exception as exc:                 # pymavlink on a damaged tail
+                if strict:
+                    raise ReplayError(f"{path}: corrupt telemetry log "
+                                      f"({' '.join(str(exc).split())[:200]})") from None
+                break
+            if msg is None:
+                break
+            mtype = msg.get_type()
+            if mtype == "BAD_DATA":
+                reason = str(getattr(msg, "reason", ""))
+                if strict and "CRC" in reason.upper() or strict and "signature" in reason:
+                    raise ReplayError(f"{path}: corrupt telemetry log (message {len(out) + 1}: "
+                                      f"{' '.join(reason.split())[:120]})")
+                continue
+            if mtype in keep:
+                out.append((float(getattr(msg, "_timestamp", 0.0)), msg))
+    finally:
+        try:
+            conn.close()
+        except Exception:        # noqa: BLE001 - nothing to do about a reader that cannot close
+            pass
+    return out
+
+
+def mission_item(msg: Any) -> MissionItem:
+    """A MISSION_ITEM_INT / MISSION_ITEM (float degrees) message as a MissionItem."""
+    if msg.get_type() == "MISSION_ITEM":                       # float lat/lon degrees
+        x, y = int(round(float(msg.x) * 1e7)), int(round(float(msg.y) * 1e7))
+    else:
+        x, y = int(msg.x), int(msg.y)
+    return MissionItem(int(msg.seq), int(msg.frame), int(msg.command), int(msg.current),
+                       int(msg.autocontinue), float(msg.param1), float(msg.param2),
+                       float(msg.param3), float(msg.param4), x, y, float(msg.z),
+                       int(getattr(msg, "mission_type", 0) or 0))
+
+
+def find_vehicle(msgs: list, path: str) -> tuple[int, int, int]:
+    """(sysid, compid, MAV_AUTOPILOT) of the flight controller."""
+    for _t, m in msgs:
+        if m.get_type() == "HEARTBEAT" and m.type != _GCS_TYPE and \
+                m.autopilot != _INVALID_AUTOPILOT:
+            return m.get_srcSystem(), m.get_srcComponent(), int(m.autopilot)
+    for _t, m in msgs:
+        if m.get_type() in ("GLOBAL_POSITION_INT", "MISSION_CURRENT"):
+            return m.get_srcSystem(), m.get_srcComponent(), 0
+    raise ReplayError(f"{path}: no vehicle in the telemetry log (no HEARTBEAT of a flight "
+                      "controller, no position)")

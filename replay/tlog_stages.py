@@ -1,0 +1,425 @@
+"""Stage-by-stage reconstruction of a flight from its telemetry: the scheduler's bookkeeping,
+replayed on what the tlog saw.
+
+:class:`StageRebuilder` follows the same rules as the live scheduler
+(:class:`mission.scheduler.Scheduler`), in the order the GCS received and sent the messages:
+``MISSION_CURRENT`` starts the stage whose leg ends at that seq (stages jumped over are missed),
+``MISSION_ITEM_REACHED`` closes it; the first countermeasure ``COMMAND_LONG`` of a stage is its
+decision (retries: the same command with a higher ``confirmation``), a second one its release;
+``COMMAND_ACK`` gives the ack; ``ATTACK seq=n`` / ``DETECTED seq=n`` (STATUSTEXT or
+NAMED_VALUE_INT) flag stage n, and after L detections on an edge the edge-game is over (stopping
+state, Eq. V_k - lvl1). While the live scheduler waits for an ACK it reads nothing else, so
+vehicle messages that arrive meanwhile are handled after the ACK, as it did.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+import re
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+
+from mission.flight import FlightEvent, StageDecision
+from mission.items import NAV_LOITER_UNLIM
+
+from .tlog_mission import SWITCH_COMMANDS, Command, ack_name, off_leg
+
+__all__ = ["StageRebuilder"]
+
+_REPORT = re.compile(r"^(ATTACK|DETECTED) seq=(\d+)")
+_ARMED = 128
+_MISSION_COMPLETE = 5
+_IN_PROGRESS = 5
+_NAN = math.nan
+OFF_LEG_NOTE = 50.0        # m: as the live scheduler, a note when a stage starts off its leg
+
+
+class StageRebuilder:
+    """Replays the scheduler's bookkeeping on a tlog's messages (module docstring).
+
+    Parameters
+    ----------
+    mission : mission.items.Mission (seq -> stage map of the flown path)
+    names : node names along the path (``edge_nodes`` of the stages)
+    route : planner.route.SecureRoute or None (P(defend), stopping state, costs)
+    t0 : tlog time (s since the epoch) of the record's t = 0; every ``t`` given to the methods
+        is relative to it
+    silence : seconds without a vehicle message that count as a link loss
+    retries : command re-sends the GCS makes before giving up (live scheduler: 3)
+    command_timeout : seconds the GCS waits for an ACK after a send it does not repeat (the
+        live scheduler's is read from the spacing of its re-sends; unknown: generous)
+    command_wait : seconds from a stage's start to its command, at most
+    """
+
+    def __init__(self, mission: Any, names: tuple, route: Any, t0: float, *,
+                 silence: float = 2.0, retries: int = 3, command_timeout: float = 1.5,
+                 command_wait: float = 0.5):
+        self.mission, self.names, self.route, self.t0 = mission, names, route, float(t0)
+        self.silence, self.retries = float(silence), int(retries)
+        self.cmd_timeout, self.cmd_wait = float(command_timeout), float(command_wait)
+        self.live = not mission.baked
+        self.keys = sorted(mission.start_seq_of_stage, key=lambda k: mission.start_seq_of_stage[k])
+        self.seq_of = [int(mission.start_seq_of_stage[k]) for k in self.keys]
+        self.index_of = {s: i for i, s in enumerate(self.seq_of)}
+        self.last_seq = max(self.seq_of) if self.seq_of else -1
+        self.decisions: dict[int, StageDecision] = {}
+        self.flags: dict[int, set] = collections.defaultdict(set)
+        self.l = [0] * len(mission.edges)
+        self.stopped = [False] * len(mission.edges)
+        self.next_idx, self.open_idx = 0, None
+        self.cm_on: bool | None = None
+        self.events: list[FlightEvent] = []
+        self.positions: list[tuple] = []
+        self.pos = (_NAN, _NAN, _NAN, _NAN)
+        self.armed_seen = self.done = self.completed = self.ended = False
+        self.message = "the telemetry log ends before the end of the mission"
+        self.loss_since_mc = False
+        self.link_losses: list[list[float]] = []
+        self.last_rx: float | None = None         # the last vehicle message's arrival
+        self.free_since = -math.inf               # the GCS's last wait ended then
+        self.wait_start: float | None = None
+        self.restore_at: float | None = None      # LINK_RESTORED when this arrival is read
+        self.now = 0.0
+        self.cmd: Command | None = None
+        self.backlog: list | None = None          # vehicle messages while the GCS waits
+        self.wait_idx: int | None = None          # the stage whose command is awaited
+        self.wait_until = 0.0                     # ... until this time at the latest
+        self.deferred: set[int] = set()           # live stages whose flags wait for the command
+        self.end_off: str | None = None           # "pending": the end action's "off" is due
+        self._end_at = 0
+
+    # -------------------------------------------------------------------------- bookkeeping
+    def event(self, kind: str, text: str = "", seq: int | None = None,
+              idx: int | None = None, t: float | None = None) -> None:
+        p = k = None
+        if idx is not None:
+            p, k = self.keys[idx]
+        lat, lon, alt, vt = self.pos
+        self.events.append(FlightEvent(self.now if t is None else t, kind, text, seq, p, k, vt,
+                                       lat, lon, alt))
+
+    def _game(self, p: int):
+        return None if self.route is None else self.route.edge_game(self.mission.edges[p])
+
+    def _defend_probability(self, p: int, k: int) -> float:
+        game = self._game(p)
+        if game is None:
+            return _NAN
+        Y = np.asarray(game.defender_by_detections, dtype=float)
+        if not self.live:                    # baked: y_k*(0), decided before the flight
+            return float(1.0 - Y[k - 1, 0, -1])
+        if self.stopped[p]:
+            return 0.0
+        return float(1.0 - Y[k - 1, min(self.l[p], Y.shape[1] - 1), -1])
+
+    def _new(self, idx: int, source: str, note: str = "") -> StageDecision:
+        p, k = self.keys[idx]
+        lat, lon, alt, vt = self.pos
+        defend = bool(self.cm_on) if source == "missed" else False
+        if source == "baked":
+            do = self.mission.do_seq_of_stage.get((p, k))
+            if do is not None:
+                it = self.mission.items[do]
+                defend = self.mission.actuator.is_on(it.param2 if it.command != 187 else
+                                                     it.params[self.mission.actuator.index - 1])
+        off = off_leg(self.mission.items, self.seq_of[idx], self.pos[:3])
+        if off > OFF_LEG_NOTE and source != "missed":
+            note = "; ".join(x for x in (note, f"position {off:.0f} m off the stage's leg") if x)
+        return StageDecision(p, int(self.mission.edges[p]), (self.names[p], self.names[p + 1]), k,
+                             self.seq_of[idx], self.now, vt, lat, lon, alt, self.l[p],
+                             self._defend_probability(p, k), _NAN, bool(defend), self.stopped[p],
+                             source, off_leg=off, note=note)
+
+    def _start(self, idx: int, late: bool) -> None:
+        if self.open_idx is not None:
+            self._close(self.open_idx)
+        for j in range(self.next_idx, idx):
+            self._miss(j)
+        self.next_idx, self.open_idx = idx + 1, idx
+        source = "baked" if not self.live else ("late" if late else "live")
+        dec = self._new(idx, source, "commanded after a link loss" if late else "")
+        if not self.live:
+            do = self.mission.do_seq_of_stage.get(self.keys[idx])
+            dec = replace(dec, command=f"mission item {do}" if do is not None else None)
+            self.cm_on = dec.defend
+        self.decisions[idx] = dec
+        if self.live:                        # the scheduler sends the command now, waits for
+            self.deferred.add(idx)           # its ACK, and only then reads on (flags included)
+            self.wait_idx, self.wait_until, self.backlog = idx, self.now + self.cmd_wait, []
+            self.wait_start = self.now
+        else:
+            self._apply_flags(idx)
+
+    def _apply_flags(self, idx: int) -> None:
+        for flag in sorted(self.flags.get(self.seq_of[idx], ())):
+            self._flag(idx, flag)
+
+    def _flag(self, idx: int, flag: str) -> None:
+        d = self.decisions[idx]
+        if flag == "attack" and not d.attack:
+            self.decisions[idx] = replace(d, attack=True)
+        elif flag == "detected" and not d.detected:
+            note = d.note
+            if not d.defend and not d.missed:
+                note = "detected by the previous stage's countermeasure (still on at the leg start)"
+            self.decisions[idx] = d = replace(d, detected=True, note=note)
+            p = d.path_index
+            self.l[p] += 1
+            game = self._game(p)
+            if game is not None and self.l[p] >= int(game.detections) and not self.stopped[p]:
+                self.stopped[p] = True
+                self.event("STOP", f"edge-game over after {self.l[p]} detection(s): countermeasure "
+                           "off for the rest of the edge", d.seq, idx)
+
+    def _close(self, idx: int) -> None:
+        d = self.decisions[idx]
+        if self.live and d.command is None and d.source != "missed":   # never commanded
+            self.decisions[idx] = replace(d, source="missed", defend=bool(self.cm_on),
+                                          note="no countermeasure command in the log")
+        if idx in self.deferred:
+            self.deferred.discard(idx)
+            self._apply_flags(idx)
+        d = self.decisions[idx]
+        if not d.closed:
+            self.decisions[idx] = replace(d, closed=True)
+        if self.open_idx == idx:
+            self.open_idx = None
+
+    def _miss(self, j: int) -> None:
+        reason = "link lost" if self.loss_since_mc else "MISSION_CURRENT not received"
+        self.decisions[j] = self._new(j, "missed", f"stage started unseen ({reason})")
+        self._apply_flags(j)
+        self.event("MISSED", f"no command sent ({reason})", self.seq_of[j], j)
+        self._close(j)
+
+    def _start_end(self) -> None:
+        if self.ended:
+            return
+        self.ended = True
+        if self.open_idx is not None:
+            self._close(self.open_idx)
+        for j in range(self.next_idx, len(self.keys)):
+            self._miss(j)
+        self.next_idx = len(self.keys)
+        if self.live and self.cm_on is not False:    # the scheduler switches it off now
+            self.end_off, self._end_at = "pending", len(self.events)
+
+    def _finish(self, completed: bool, message: str) -> None:
+        self.done, self.completed, self.message = True, bool(completed), message
+        self.event("COMPLETE" if completed else "INCOMPLETE", message)
+
+    # -------------------------------------------------------------------------- commands
+    def gcs_command(self, t: float, msg: Any) -> None:
+        """A COMMAND_LONG the GCS sent (only countermeasure commands matter here)."""
+        if int(msg.command) not in SWITCH_COMMANDS or self.done and self.end_off != "pending":
+            return
+        new = Command(t, msg, "", None, self.mission.actuator)
+        c = self.cmd
+        if c is not None and c.ack is None and new.key == c.key and int(msg.confirmation) > 0:
+            c.sends += 1                           # a retry of the command being waited for
+            c.last, self.wait_until = t, t + (t - c.t) / (c.sends - 1)
+            return
+        if c is not None or self.wait_idx is None:
+            self._end_wait(t)
+        idx, role = self.open_idx, "other"
+        if self.end_off == "pending" and idx is None:
+            role = "end"
+        elif self.wait_idx is not None:
+            idx, role = self.wait_idx, "main"
+        elif idx is not None and self.live:
+            role = "release" if self.decisions[idx].release is None else "other"
+        new.role, new.idx = role, idx
+        self.cmd, self.wait_idx, self.wait_until = new, None, t + self.cmd_timeout
+        if self.backlog is None:
+            self.backlog, self.wait_start = [], t
+
+    def _ack(self, t: float, msg: Any) -> None:
+        c = self.cmd
+        if c is None or c.ack is not None or int(msg.command) != c.command:
+            return
+        if int(msg.result) == _IN_PROGRESS:          # the scheduler waits 4 timeouts more
+            step = (c.last - c.t) / (c.sends - 1) if c.sends > 1 else self.cmd_timeout
+            self.wait_until = t + 4 * step
+            return
+        c.ack, c.seconds = ack_name(int(msg.result)), t - c.t
+        self._end_wait(t)
+
+    def _end_wait(self, t: float) -> None:
+        """The GCS stopped waiting (ACK, give-up, or no command came): book the command, apply
+        the flags of the stage it was for, then read the messages that came meanwhile."""
+        c, backlog, waited = self.cmd, self.backlog, self.wait_idx
+        self.cmd, self.backlog, self.wait_idx, self.wait_start = None, None, None, None
+        self.now = max(self.now, t)              # the scheduler reads on from here
+        self.free_since = max(self.free_since, t)
+        if c is not None:
+            self._book(c)
+        for idx in (waited, c.idx if c is not None and c.role == "main" else None):
+            if idx is not None and idx in self.deferred:
+                self.deferred.discard(idx)
+                self._apply_flags(idx)
+        for tm, m in backlog or ():
+            self.vehicle(tm, m, replay=True)
+
+    def _book(self, c: Command) -> None:
+        if c.ack is None:
+            c.ack = "SUPERSEDED" if c.mc_changed and c.sends <= self.retries else "TIMEOUT"
+        if c.role == "main" and c.idx in self.decisions:
+            self.decisions[c.idx] = replace(self.decisions[c.idx], command=c.text, ack=c.ack,
+                                            attempts=c.sends, ack_seconds=c.seconds, defend=c.on)
+            if c.ack != "SUPERSEDED":
+                self.cm_on = c.on
+        elif c.role == "release" and c.idx in self.decisions:
+            self.decisions[c.idx] = replace(self.decisions[c.idx], release=c.text,
+                                            release_ack=c.ack)
+            self.cm_on = False
+        elif c.role == "end":
+            self.cm_on, self.end_off = False, "done"
+            lat, lon, alt, vt = self.pos
+            self.events.insert(self._end_at, FlightEvent(
+                max(self.now, c.last), "END_OFF",
+                f"{c.text} {c.ack}: countermeasure off for the end action", None, None, None, vt,
+                lat, lon, alt))
+        else:
+            self.cm_on = c.on
+        if c.ack not in ("MAV_RESULT_ACCEPTED", "SUPERSEDED"):
+            seq = self.decisions[c.idx].seq if c.role == "main" and c.idx in self.decisions \
+                else None
+            self.event("COMMAND_FAILED", f"{c.text}: {c.ack} after {c.sends} send(s)", seq,
+                       t=max(self.now, c.last))
+
+    # -------------------------------------------------------------------------- telemetry
+    def vehicle(self, t: float, msg: Any, *, replay: bool = False) -> None:
+        """A message from the vehicle, in the order the GCS received it (``replay``: read now,
+        after a wait, but it arrived earlier)."""
+        if self.done:
+            return
+        if self.backlog is not None and t > self.wait_until:
+            self._end_wait(self.wait_until)        # it gave up before this message came
+            if self.done:
+                return
+        if not replay:
+            self._arrival(t)
+        mtype = msg.get_type()
+        if self.backlog is not None:               # the GCS is waiting (command or ACK)
+            c = self.cmd
+            if c is not None and mtype == "COMMAND_ACK" and int(msg.command) == c.command:
+                self._ack(t, msg)
+                return
+            if c is not None and mtype == "MISSION_CURRENT" and c.idx is not None and \
+                    int(msg.seq) != self.seq_of[c.idx]:
+                c.mc_changed = True
+            self.backlog.append((t, msg))
+            return
+        self.now = max(self.now, t)
+        if self.restore_at is not None and t >= self.restore_at:
+            lost, back = self.link_losses[-1]
+            self.event("LINK_RESTORED", f"telemetry back after {back - lost:.1f} s of silence")
+            self.restore_at = None
+        if mtype == "GLOBAL_POSITION_INT":
+            self.pos = (msg.lat / 1e7, msg.lon / 1e7, msg.relative_alt / 1000.0,
+                        msg.time_boot_ms / 1000.0)
+            self.positions.append((t, self.pos[0], self.pos[1], self.pos[2]))
+        elif mtype == "MISSION_CURRENT":
+            self._on_current(int(msg.seq), int(getattr(msg, "mission_state", 0) or 0))
+        elif mtype == "MISSION_ITEM_REACHED":
+            self._on_reached(int(msg.seq))
+        elif mtype == "STATUSTEXT":
+            hit = _REPORT.match(msg.text or "")
+            if hit:
+                self._report(hit.group(1), int(hit.group(2)))
+            else:
+                self.event("STATUSTEXT", msg.text)
+        elif mtype == "NAMED_VALUE_INT":
+            name = msg.name.rstrip("\x00") if isinstance(msg.name, str) else \
+                msg.name.decode(errors="replace").rstrip("\x00")
+            kind = {"ATTACK": "ATTACK", "DETECT": "DETECTED"}.get(name)
+            if kind is not None:
+                self._report(kind, int(msg.value))
+        elif mtype == "HEARTBEAT":
+            self._on_heartbeat(bool(msg.base_mode & _ARMED))
+        elif mtype == "COMMAND_ACK":
+            self._ack(t, msg)
+
+    def _arrival(self, t: float) -> None:
+        """Link check at each arrival: a silence longer than ``silence`` counts as a loss only
+        if the scheduler could see it, i.e. was not waiting for an ACK all along."""
+        a, self.last_rx = self.last_rx, t
+        if a is None or t - a <= self.silence:
+            return
+        tau = max(a + self.silence, self.free_since)       # when it would have noticed
+        if tau >= (self.wait_start if self.backlog is not None else t):
+            return
+        self.link_losses.append([a, t])
+        self.event("LINK_LOST", f"no message from the vehicle for {tau - a:.1f} s", t=tau)
+        self.loss_since_mc, self.restore_at = True, t
+
+    def _on_current(self, seq: int, state: int) -> None:
+        idx = self.index_of.get(seq)
+        if idx is not None:
+            if idx >= self.next_idx:
+                self._start(idx, late=self.loss_since_mc)
+        elif seq > self.last_seq and (self.armed_seen or self.next_idx > 0):
+            self._start_end()
+        self.loss_since_mc = False
+        if state == _MISSION_COMPLETE and self.armed_seen and self.mission.end == "loiter" \
+                and self.next_idx >= len(self.keys):
+            self._start_end()
+            self._finish(True, "mission complete (loitering at the goal)")
+
+    def _on_reached(self, seq: int) -> None:
+        idx = self.index_of.get(seq)
+        self.event("REACHED", f"item {seq}", seq, idx)
+        if idx is not None and idx in self.decisions:
+            self._close(idx)
+        if seq == len(self.mission.items) - 1 and seq > self.last_seq:
+            self._start_end()
+            loiter = self.mission.items[-1].command == NAV_LOITER_UNLIM
+            self._finish(True, "loitering at the goal" if loiter else
+                         f"{self.mission.end} complete")
+
+    def _report(self, kind: str, seq: int) -> None:
+        flag = "attack" if kind == "ATTACK" else "detected"
+        if flag in self.flags[seq]:
+            return
+        self.flags[seq].add(flag)
+        idx = self.index_of.get(seq)
+        self.event("ATTACK" if flag == "attack" else "DETECTED", f"{kind} seq={seq}", seq, idx)
+        if idx is not None and idx in self.decisions and idx not in self.deferred:
+            self._flag(idx, flag)
+
+    def _on_heartbeat(self, armed: bool) -> None:
+        if armed and not self.armed_seen:
+            self.armed_seen = True
+            self.event("ARMED")
+        elif not armed and self.armed_seen and not self.done:
+            self.event("DISARMED")
+            done = self.next_idx >= len(self.keys)
+            if done:
+                self._start_end()
+            elif self.open_idx is not None:
+                self._close(self.open_idx)
+            self._finish(done, "landed and disarmed" if done else
+                         "the vehicle disarmed before the end of the mission")
+
+    # -------------------------------------------------------------------------- outcome
+    def finish(self, t_end: float) -> list[StageDecision]:
+        """End of the log: book a pending command, close the open stage; the stages with their
+        field-accounting costs (:func:`mission.stage_plan.flown_costs`), in flight order."""
+        while self.backlog is not None:
+            self._end_wait(t_end)
+        if self.open_idx is not None:
+            self._close(self.open_idx)
+        for idx in sorted(self.deferred):
+            self._close(idx)
+        idxs = sorted(self.decisions)
+        stages = [self.decisions[i] for i in idxs]
+        if self.route is not None:
+            from mission.stage_plan import flown_costs
+
+            outs = [(d.path_index, d.stage, d.defend, d.attack, d.detected) for d in stages]
+            costs = flown_costs(self.route, self.mission.edges, outs)
+            stages = [replace(d, cost=float(c)) for d, (c, _) in zip(stages, costs)]
+        return stages
