@@ -54,6 +54,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     f.add_argument("--speedup", type=float, default=None,
                    help="embedded vehicle's sim time / wall time (default 10)")
     f.add_argument("--rrd", metavar="FILE", default=None, help="write a rerun recording")
+    f.add_argument("--spawn", action="store_true", help="open the rerun viewer live")
     f.add_argument("--tlog", metavar="FILE", default=None, help="record all MAVLink traffic (.tlog)")
     f.add_argument("--json", action="store_true", help="print one JSON object")
     f.add_argument("--bake", action="store_true",
@@ -86,12 +87,29 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="unattacked edges cost m_e (paper, the W matrix) or the defender plays "
                    "y* everywhere (field)")
     s.add_argument("--solver", choices=SOLVERS, default="auto", help="meta-game solver")
-    s.add_argument("--rrd", metavar="FILE", default=None, help="write a rerun recording of the plan")
+    s.add_argument("--rrd", metavar="FILE", default=None,
+                   help="write a rerun recording (plan, cost histogram, per-edge costs)")
+    s.add_argument("--spawn", action="store_true", help="open the rerun viewer live")
     s.add_argument("--json", action="store_true", help="print one JSON object")
     s.set_defaults(handler=run_simulate)
 
 
 # ------------------------------------------------------------------------------------------ fly
+class _Fanout:
+    """Tell several flight observers the same thing (printer + recorder)."""
+
+    def __init__(self, observers):
+        self._observers = observers
+
+    def __getattr__(self, name):
+        def call(*args):
+            for o in self._observers:
+                fn = getattr(o, name, None)
+                if fn is not None:
+                    fn(*args)
+        return call
+
+
 class PrintObserver:
     """Prints one line per closed stage and per notable event (``fly`` without ``--json``)."""
 
@@ -173,16 +191,31 @@ def run_fly(args: argparse.Namespace) -> int:
                 parser.error(f"{opt} applies to the embedded vehicle only (no --connect)")
     if args.speedup is not None and not args.speedup > 0:
         parser.error(f"--speedup must be > 0, got {args.speedup}")
-    observer = None if args.json else PrintObserver()
+    observers = [] if args.json else [PrintObserver()]
+    route = recorder = None
+    if args.rrd or args.spawn:
+        # record live (the viewer, when asked, shows the flight as it happens); set up before
+        # flying so that a bad output path or a missing display fails before take-off
+        from planner.roadmap import load_roadmap
+        from planner.route import solve
+        from replay.flight import FlightRecorder
+
+        route = solve(load_roadmap(args.roadmap), solver=args.solver)
+        recorder = FlightRecorder(route, rrd=args.rrd, spawn=args.spawn)
+        observers.append(recorder)
+    observer = None if not observers else (
+        observers[0] if len(observers) == 1 else _Fanout(observers))
     try:
-        result = fly(args.roadmap, connect=args.connect, seed=args.seed,
-                     attacker_seed=args.attacker_seed, speedup=args.speedup, rrd=args.rrd,
+        result = fly(route.roadmap if route is not None else args.roadmap, connect=args.connect,
+                     seed=args.seed, attacker_seed=args.attacker_seed, speedup=args.speedup,
                      tlog=args.tlog, observer=observer, bake=args.bake, end=args.end,
                      signing_key=args.signing_key, backend=args.backend,
                      attack_edge=args.attack_edge, attack_policy=args.attack_policy,
                      actuator=args.actuator, autopilot=args.autopilot, solver=args.solver,
-                     timeout=args.timeout)
+                     timeout=args.timeout, route=route)
     except FlightInterrupted as exc:
+        if recorder is not None:
+            recorder.close()
         if args.json:
             out = {"error": exc.message, "exit_code": 130}
             if exc.result is not None:
@@ -190,6 +223,12 @@ def run_fly(args: argparse.Namespace) -> int:
             print(json.dumps(out))
         print(f"secure-route: {exc.message}", file=sys.stderr)
         return 130
+    except BaseException:
+        if recorder is not None:
+            recorder.close()
+        raise
+    if recorder is not None:
+        recorder.close()
     if args.json:
         json.dump(result.to_dict(), sys.stdout)
         sys.stdout.write("\n")
@@ -242,10 +281,10 @@ def run_simulate(args: argparse.Namespace) -> int:
     ss_att = np.random.SeedSequence(args.seed).spawn(2)[1]
     attacker = attacker_model(route, args.attack_edge, args.attack_policy, ss_att)
     res = simulate(route, args.runs, seed=args.seed, attacker=attacker, accounting=args.accounting)
-    if args.rrd:
-        from replay.recorder import record_plan
+    if args.rrd or args.spawn:
+        from replay.simulation import record_simulation
 
-        record_plan(route, rrd=args.rrd)
+        record_simulation(res, route, rrd=args.rrd, spawn=args.spawn)
     if args.json:
         json.dump(res.to_dict(), sys.stdout)
         sys.stdout.write("\n")
