@@ -8,6 +8,8 @@ directly costs a fraction of that, so a whole small roadmap solves in under a mi
 
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 
 from .errors import MetaGameError
@@ -19,31 +21,33 @@ try:  # highspy is a dependency; scipy's linprog is the fallback if it is missin
 except ImportError:  # pragma: no cover - exercised only without highspy
     _hs = None
 
-_SOLVER = None
+_LOCAL = threading.local()  # one Highs object per thread: a Highs instance is not thread-safe
+_BANNER_LOCK = threading.Lock()
 
 
 def _solver():
-    global _SOLVER
-    if _SOLVER is None:
+    h = getattr(_LOCAL, "highs", None)
+    if h is None:
         # HiGHS prints a banner on stdout when constructed: keep it out of `--json` output
         import os
         import sys
 
-        sys.stdout.flush()
-        saved, null = os.dup(1), os.open(os.devnull, os.O_WRONLY)
-        try:
-            os.dup2(null, 1)
-            h = _hs.Highs()
-        finally:
-            os.dup2(saved, 1)
-            os.close(saved)
-            os.close(null)
+        with _BANNER_LOCK:
+            sys.stdout.flush()
+            saved, null = os.dup(1), os.open(os.devnull, os.O_WRONLY)
+            try:
+                os.dup2(null, 1)
+                h = _hs.Highs()
+            finally:
+                os.dup2(saved, 1)
+                os.close(saved)
+                os.close(null)
         h.setOptionValue("output_flag", False)
         h.setOptionValue("log_to_console", False)
         h.setOptionValue("primal_feasibility_tolerance", 1e-10)
         h.setOptionValue("dual_feasibility_tolerance", 1e-10)
-        _SOLVER = h
-    return _SOLVER
+        _LOCAL.highs = h
+    return h
 
 
 def solve_game_highs(W: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
