@@ -105,8 +105,7 @@ def _plan_sample(args):
 
 
 def _mission_for(args, roadmap, sample, baked, autopilot: int):
-    from .fly import parse_actuator
-    from .items import AUTOPILOT_PX4, build_mission, default_actuator
+    from .items import AUTOPILOT_PX4, build_mission, default_actuator, parse_actuator
 
     act = parse_actuator(args.actuator) or default_actuator(autopilot)
     return build_mission(roadmap, sample, end=args.end, actuator=act, bake=baked,

@@ -33,7 +33,8 @@ from planner.errors import LinkError, MissionError
 
 from .attacker import ATTACK_POLICIES, Attacker, equilibrium_attacker, fixed_attacker
 from .flight import FlightEvent, FlightResult, notify
-from .items import AUTOPILOT_ARDUPILOT, AUTOPILOT_PX4, Actuator, build_mission, default_actuator
+from .items import (AUTOPILOT_ARDUPILOT, AUTOPILOT_PX4, Actuator, build_mission,
+                    default_actuator, parse_actuator)
 from .scheduler import Scheduler
 from .stage_plan import bake_decisions, draw_uniforms, expected_field_cost
 
@@ -51,30 +52,6 @@ class FlightInterrupted(KeyboardInterrupt):
         super().__init__(message)
         self.message = message
         self.result = result
-
-
-def parse_actuator(text: str | Actuator | None) -> Actuator | None:
-    """``relay:N`` | ``servo:CH:ON_PWM:OFF_PWM`` | ``actuator:N`` -> :class:`Actuator`.
-
-    Raises
-    ------
-    MissionError
-        Not one of these forms.
-    """
-    if text is None or isinstance(text, Actuator):
-        return text
-    parts = str(text).strip().split(":")
-    try:
-        if parts[0] == "relay" and len(parts) == 2:
-            return Actuator("relay", int(parts[1]), 1.0, 0.0)
-        if parts[0] == "servo" and len(parts) in (2, 4):
-            on, off = (float(parts[2]), float(parts[3])) if len(parts) == 4 else (1900.0, 1100.0)
-            return Actuator("servo", int(parts[1]), on, off)
-        if parts[0] == "actuator" and len(parts) == 2:
-            return Actuator("actuator", int(parts[1]), 1.0, -1.0)
-    except ValueError:
-        pass
-    raise MissionError(f"--actuator {text!r}: use relay:N, servo:CH:ON_PWM:OFF_PWM or actuator:N")
 
 
 def actuator_spec(a: Actuator) -> str:

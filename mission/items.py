@@ -159,6 +159,30 @@ class Actuator:
         return abs(value - self.on) < abs(value - self.off)
 
 
+def parse_actuator(text: str | Actuator | None) -> Actuator | None:
+    """``relay:N`` | ``servo:CH:ON_PWM:OFF_PWM`` | ``actuator:N`` -> :class:`Actuator`.
+
+    Raises
+    ------
+    MissionError
+        Not one of these forms.
+    """
+    if text is None or isinstance(text, Actuator):
+        return text
+    parts = str(text).strip().split(":")
+    try:
+        if parts[0] == "relay" and len(parts) == 2:
+            return Actuator("relay", int(parts[1]), 1.0, 0.0)
+        if parts[0] == "servo" and len(parts) in (2, 4):
+            on, off = (float(parts[2]), float(parts[3])) if len(parts) == 4 else (1900.0, 1100.0)
+            return Actuator("servo", int(parts[1]), on, off)
+        if parts[0] == "actuator" and len(parts) == 2:
+            return Actuator("actuator", int(parts[1]), 1.0, -1.0)
+    except ValueError:
+        pass
+    raise MissionError(f"--actuator {text!r}: use relay:N, servo:CH:ON_PWM:OFF_PWM or actuator:N")
+
+
 def default_actuator(autopilot: int) -> Actuator:
     """The default countermeasure: PX4 (12) -> actuator 1 (+1 on, -1 off); otherwise relay 0.
 

@@ -50,20 +50,12 @@ def parse_actuator_spec(spec: str | Actuator | None) -> Actuator | None:
     ReplayError
         Not one of these forms.
     """
-    if spec is None or isinstance(spec, Actuator):
-        return spec
-    parts = str(spec).strip().split(":")
+    from mission.items import parse_actuator
+
     try:
-        if parts[0] == "relay" and len(parts) == 2:
-            return Actuator("relay", int(parts[1]), 1.0, 0.0)
-        if parts[0] == "servo" and len(parts) in (2, 4):
-            on, off = (float(parts[2]), float(parts[3])) if len(parts) == 4 else (1900.0, 1100.0)
-            return Actuator("servo", int(parts[1]), on, off)
-        if parts[0] == "actuator" and len(parts) == 2:
-            return Actuator("actuator", int(parts[1]), 1.0, -1.0)
-    except (ValueError, Exception) as exc:          # MissionError from Actuator's checks
-        raise ReplayError(f"--actuator {spec!r}: {' '.join(str(exc).split())}") from None
-    raise ReplayError(f"--actuator {spec!r}: use relay:N, servo:CH:ON_PWM:OFF_PWM or actuator:N")
+        return parse_actuator(spec)
+    except Exception as exc:  # MissionError from the parser or Actuator's own checks
+        raise ReplayError(" ".join(str(exc).split())) from None
 
 
 def infer_actuator(command: int, params: Sequence[float]) -> Actuator:
