@@ -11,7 +11,8 @@ best response to the other's restricted mix in the *full* game is computed:
 
 Their values bound the game value: ``lower = dist_q(s, t) <= W_NE <= m.x + topB(delta x) =
 upper``. New best responses join the restricted game until ``upper - lower <= tol * max(1,
-|value|)``. Seeded with Algorithm 1's path and its worst attack. Exact (both bounds are attained
+|value|)``. With B = 1 every single-edge attack on a restricted path is in the restricted game
+(small graphs; past 1000 edges the 4 best single-edge replies join each round). Seeded with Algorithm 1's path and its worst attack. Exact (both bounds are attained
 by the returned mixes), and each round costs one Dijkstra plus one small LP.
 
 References
@@ -34,6 +35,11 @@ from .meta_result import MetaGameResult, attacker_best_response, budget_semantic
     defender_best_response, make_result, marginals_of, require_nonnegative_attacked, usage_of
 
 __all__ = ["double_oracle_meta_game"]
+
+#: with B = 1, all single-edge attacks on restricted paths join the game up to this many edges
+_SINGLES_MAX_EDGES = 1000
+#: ... past it, this many best single-edge replies join per round
+_EXTRA_ATTACKS = 4
 
 
 def double_oracle_meta_game(graph: CostGraph, *, budget: int = 1, tol: float = 1e-9,
@@ -95,6 +101,8 @@ def double_oracle_meta_game(graph: CostGraph, *, budget: int = 1, tol: float = 1
 
     def add_path(p: tuple[int, ...]) -> None:
         nonlocal W
+        if p in pindex:
+            return
         pindex[p] = len(paths)
         paths.append(p)
         pcost.append(float(m[list(p)].sum()))
@@ -108,14 +116,29 @@ def double_oracle_meta_game(graph: CostGraph, *, budget: int = 1, tol: float = 1
 
     def add_attack(a: tuple[int, ...]) -> None:
         nonlocal W
+        if a in aindex:
+            return
         aindex[a] = len(attacks)
         attacks.append(a)
         col = np.array([pcost[i] + sum(float(delta[e]) for e in a if e in set(p))
                         for i, p in enumerate(paths)])
         W = np.hstack([W, col[:, None]])
 
+    # B_eff = 1: every single-edge attack on a restricted path joins the restricted game, so
+    # the attacker's side is always a best response (upper == restricted value) and only the
+    # defender's oracle drives the rounds (fewer rounds; exactness is unaffected: the bounds
+    # below are still certified on the full game).
+    singles = B == 1 and graph.n_edges <= _SINGLES_MAX_EDGES
+
+    def add_singles(p: tuple[int, ...]) -> None:
+        if singles:
+            for e in p:
+                if float(delta[e]) > 0 and (att is None or att[e]):
+                    add_attack((int(e),))
+
     add_path(tuple(hedges))
     add_attack(a_seed)
+    add_singles(tuple(hedges))
 
     status, rounds = 1, 0
     best = None
@@ -140,10 +163,17 @@ def double_oracle_meta_game(graph: CostGraph, *, budget: int = 1, tol: float = 1
         grew = False
         if pbr not in pindex:
             add_path(pbr)
+            add_singles(pbr)
             grew = True
         if abr not in aindex:
             add_attack(abr)
             grew = True
+        if B == 1 and not singles:
+            # a few more single-edge attacks per round: the next best replies to x
+            top = sorted(((-float(delta[e]) * xe, e) for e, xe in x.items()
+                          if float(delta[e]) > 0 and (att is None or att[e])))[:_EXTRA_ATTACKS]
+            for _, e in top:
+                add_attack((int(e),))
         if not grew:
             status = 2
             break

@@ -46,6 +46,8 @@ def _solver():
         h.setOptionValue("log_to_console", False)
         h.setOptionValue("primal_feasibility_tolerance", 1e-10)
         h.setOptionValue("dual_feasibility_tolerance", 1e-10)
+        # presolve costs more than it saves on these small dense games (~30-45% per call)
+        h.setOptionValue("presolve", "off")
         _LOCAL.highs = h
     return h
 
