@@ -3,7 +3,6 @@ a kill, dask), the paper's batch files, `secure-route plot` and the example scri
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
 import os
@@ -166,8 +165,15 @@ def test_cli_bad_batch_is_exit_2_one_line(tmp_path):
 
 # --- running ----------------------------------------------------------------------------------
 
-def mixed_batch(tmp_path: Path) -> Path:
-    return write(tmp_path / "mixed.toml", f"""
+def mixed_batch(tmp_path: Path, *, fly: bool = False) -> Path:
+    flights = """
+[[job]]
+name = "flight"
+action = "fly"
+speedup = 100
+repeat = 2
+""" if fly else ""
+    return write(tmp_path / "mixed.toml", flights + f"""
 [defaults]
 roadmap = "{SIMPLE}"
 
@@ -200,11 +206,14 @@ stages = {{"S-Q" = 3}}
 """)
 
 
-def test_batch_of_52_jobs_every_row_present_broken_ones_failed(tmp_path):
-    jobs = load_batch(mixed_batch(tmp_path))
-    assert len(jobs) == 52
+def test_batch_of_54_jobs_every_row_present_broken_ones_failed(tmp_path):
+    jobs = load_batch(mixed_batch(tmp_path, fly=True))
+    assert len(jobs) == 54
     res = run_batch(jobs, out=tmp_path / "out", workers=2)
-    assert res.jobs == len(res.rows) == 52 and res.ok == 50 and res.failed == 2
+    assert res.jobs == len(res.rows) == 54 and res.ok == 52 and res.failed == 2
+    flights = [r for r in res.rows if r["action"] == "fly"]
+    assert len(flights) == 2 and all(r["status"] == "ok" and r["flown_stages"] == 6
+                                     for r in flights)
     assert [r["name"] for r in res.rows] == [j.name for j in jobs]
     by = {r["name"]: r for r in res.rows}
     broken = by["broken"]
@@ -234,7 +243,7 @@ def test_batch_of_52_jobs_every_row_present_broken_ones_failed(tmp_path):
     assert files[1][0]["value"] == res.rows[0]["value"]            # CSV keeps full precision
     import pyarrow.parquet as pq
 
-    assert pq.read_table(tmp_path / "out" / "results.parquet").num_rows == 52
+    assert pq.read_table(tmp_path / "out" / "results.parquet").num_rows == 54
 
 
 def test_results_identical_whatever_the_number_of_workers(tmp_path):
@@ -392,17 +401,13 @@ r1 = [1.5, 2.3333333333333335, 3.0]
 # --- fly jobs ---------------------------------------------------------------------------------
 
 def test_batch_fly_jobs_fly_or_fail_cleanly(tmp_path):
-    """With mission.fly present: real flights on the embedded vehicle; without: a clean row."""
+    """Real flights on the embedded vehicle, seeded per job."""
     jobs = parse_batch({"job": [{"name": "f", "roadmap": str(SIMPLE), "action": "fly",
                                  "speedup": 100, "repeat": 2},
                                 {"name": "p", "roadmap": str(SIMPLE)}]})
     res = run_batch(jobs, out=tmp_path / "o", workers=2)
     assert res.jobs == 3 and res.rows[2]["status"] == "ok"
     flights = res.rows[:2]
-    if importlib.util.find_spec("mission.fly") is None:
-        for r in flights:
-            assert r["status"] == "failed" and r["error"].startswith("fly is not available: ")
-        return
     for r in flights:
         assert r["status"] == "ok", r["error"]
         assert r["expected_cost"] == pytest.approx(W_SIMPLE, rel=1e-9)
