@@ -55,7 +55,6 @@ _TYPES = frozenset({"MISSION_CURRENT", "MISSION_ITEM_REACHED", "GLOBAL_POSITION_
                     "NAMED_VALUE_INT", "HEARTBEAT"})
 _REPORT = re.compile(r"^(ATTACK|DETECTED) seq=(\d+)")
 _ARMED = 128
-_MISSION_COMPLETE = 5
 _NAN = math.nan
 _DEG = math.pi / 180.0 * 6378137.0
 
@@ -206,19 +205,6 @@ class Scheduler(StageBook):
         return ack
 
     # ------------------------------------------------------------------ telemetry
-    def _on_current(self, seq: int, state: int) -> None:
-        idx = self.index_of.get(seq)
-        if idx is not None:
-            if idx >= self.next_idx:
-                self._start(idx, late=self.loss_since_mc)
-        elif seq > self.last_seq and (self.armed_seen or self.next_idx > 0):
-            self._start_end()
-        self.loss_since_mc = False
-        if state == _MISSION_COMPLETE and self.armed_seen and self.mission.end == "loiter" \
-                and self.next_idx >= len(self.keys):
-            self._start_end()
-            self._finish(True, "mission complete (loitering at the goal)")
-
     def _on_position(self, m: Any) -> None:
         wall = time.monotonic()
         vt = m.time_boot_ms / 1000.0

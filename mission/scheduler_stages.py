@@ -51,7 +51,41 @@ class ScheduleOutcome:
     cm_on: bool | None
 
 
-class StageBook(_Base):
+#: MISSION_CURRENT.mission_state of a finished mission (MAVLink MISSION_STATE_COMPLETED).
+MISSION_COMPLETE = 5
+
+
+class ProgressRules:
+    """How vehicle progress moves the stage bookkeeping: shared by the live scheduler and the
+    tlog reconstruction (``replay.tlog_stages``), so a rebuilt record follows the same rules.
+
+    Uses the host's ``index_of``, ``next_idx``, ``loss_since_mc``, ``last_seq``, ``armed_seen``,
+    ``mission``, ``keys``, ``seq_of``, ``decisions`` and its ``_start``, ``_close``,
+    ``_new_decision``, ``_apply_flags``, ``event``, ``_start_end``, ``_finish``.
+    """
+
+    def _on_current(self, seq: int, state: int) -> None:
+        idx = self.index_of.get(seq)
+        if idx is not None:
+            if idx >= self.next_idx:
+                self._start(idx, late=self.loss_since_mc)
+        elif seq > self.last_seq and (self.armed_seen or self.next_idx > 0):
+            self._start_end()
+        self.loss_since_mc = False
+        if state == MISSION_COMPLETE and self.armed_seen and self.mission.end == "loiter" \
+                and self.next_idx >= len(self.keys):
+            self._start_end()
+            self._finish(True, "mission complete (loitering at the goal)")
+
+    def _miss(self, j: int) -> None:
+        reason = "link lost" if self.loss_since_mc else "MISSION_CURRENT not received"
+        self.decisions[j] = self._new_decision(j, "missed", f"stage started unseen ({reason})")
+        self._apply_flags(j)
+        self.event("MISSED", f"no command sent ({reason})", self.seq_of[j], j)
+        self._close(j)
+
+
+class StageBook(ProgressRules, _Base):
     """Stage state of a :class:`~mission.scheduler.Scheduler` (uses its attributes)."""
 
     def _decision_for(self, idx: int) -> tuple[Any, bool]:
@@ -178,13 +212,6 @@ class StageBook(_Base):
         self.event("ATTACK" if flag == "attack" else "DETECTED", f"{kind} seq={seq}", seq, idx)
         if idx is not None and idx in self.decisions:
             self._flag(idx, flag)
-    def _miss(self, j: int) -> None:
-        reason = "link lost" if self.loss_since_mc else "MISSION_CURRENT not received"
-        self.decisions[j] = self._new_decision(j, "missed", f"stage started unseen ({reason})")
-        self._apply_flags(j)
-        self.event("MISSED", f"no command sent ({reason})", self.seq_of[j], j)
-        self._close(j)
-
     def _start_end(self) -> None:
         """The end action started: close the path's stages (unseen ones missed), countermeasure off."""
         if self.ended:

@@ -24,6 +24,7 @@ import numpy as np
 
 from mission.flight import FlightEvent, StageDecision
 from mission.items import NAV_LOITER_UNLIM
+from mission.scheduler_stages import ProgressRules
 
 from .tlog_mission import SWITCH_COMMANDS, Command, ack_name, off_leg
 
@@ -31,13 +32,12 @@ __all__ = ["StageRebuilder"]
 
 _REPORT = re.compile(r"^(ATTACK|DETECTED) seq=(\d+)")
 _ARMED = 128
-_MISSION_COMPLETE = 5
 _IN_PROGRESS = 5
 _NAN = math.nan
 OFF_LEG_NOTE = 50.0        # m: as the live scheduler, a note when a stage starts off its leg
 
 
-class StageRebuilder:
+class StageRebuilder(ProgressRules):
     """Replays the scheduler's bookkeeping on a tlog's messages (module docstring).
 
     Parameters
@@ -115,7 +115,7 @@ class StageRebuilder:
             return 0.0
         return float(1.0 - Y[k - 1, min(self.l[p], Y.shape[1] - 1), -1])
 
-    def _new(self, idx: int, source: str, note: str = "") -> StageDecision:
+    def _new_decision(self, idx: int, source: str, note: str = "") -> StageDecision:
         p, k = self.keys[idx]
         lat, lon, alt, vt = self.pos
         defend = bool(self.cm_on) if source == "missed" else False
@@ -140,7 +140,7 @@ class StageRebuilder:
             self._miss(j)
         self.next_idx, self.open_idx = idx + 1, idx
         source = "baked" if not self.live else ("late" if late else "live")
-        dec = self._new(idx, source, "commanded after a link loss" if late else "")
+        dec = self._new_decision(idx, source, "commanded after a link loss" if late else "")
         if not self.live:
             do = self.mission.do_seq_of_stage.get(self.keys[idx])
             dec = replace(dec, command=f"mission item {do}" if do is not None else None)
@@ -187,13 +187,6 @@ class StageRebuilder:
             self.decisions[idx] = replace(d, closed=True)
         if self.open_idx == idx:
             self.open_idx = None
-
-    def _miss(self, j: int) -> None:
-        reason = "link lost" if self.loss_since_mc else "MISSION_CURRENT not received"
-        self.decisions[j] = self._new(j, "missed", f"stage started unseen ({reason})")
-        self._apply_flags(j)
-        self.event("MISSED", f"no command sent ({reason})", self.seq_of[j], j)
-        self._close(j)
 
     def _start_end(self) -> None:
         if self.ended:
@@ -355,19 +348,6 @@ class StageRebuilder:
         self.link_losses.append([a, t])
         self.event("LINK_LOST", f"no message from the vehicle for {tau - a:.1f} s", t=tau)
         self.loss_since_mc, self.restore_at = True, t
-
-    def _on_current(self, seq: int, state: int) -> None:
-        idx = self.index_of.get(seq)
-        if idx is not None:
-            if idx >= self.next_idx:
-                self._start(idx, late=self.loss_since_mc)
-        elif seq > self.last_seq and (self.armed_seen or self.next_idx > 0):
-            self._start_end()
-        self.loss_since_mc = False
-        if state == _MISSION_COMPLETE and self.armed_seen and self.mission.end == "loiter" \
-                and self.next_idx >= len(self.keys):
-            self._start_end()
-            self._finish(True, "mission complete (loitering at the goal)")
 
     def _on_reached(self, seq: int) -> None:
         idx = self.index_of.get(seq)
