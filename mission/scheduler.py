@@ -297,19 +297,7 @@ class Scheduler(StageBook):
             if kind is not None:
                 self._on_report(kind, seq)
         elif t == "HEARTBEAT":
-            armed = bool(m.base_mode & _ARMED)
-            if armed and not self.armed_seen:
-                self.armed_seen = True
-                self.event("ARMED")
-            elif not armed and self.armed_seen and not self.done:
-                self.event("DISARMED")
-                done = self.next_idx >= len(self.keys)
-                if done:
-                    self._start_end()
-                elif self.open_idx is not None:
-                    self._close(self.open_idx)
-                self._finish(done, "landed and disarmed" if done else
-                             "the vehicle disarmed before the end of the mission")
+            self._on_heartbeat(bool(m.base_mode & _ARMED))
 
     def _check_link(self) -> None:
         now = time.monotonic()

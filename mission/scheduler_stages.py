@@ -64,6 +64,50 @@ class ProgressRules:
     ``_new_decision``, ``_apply_flags``, ``event``, ``_start_end``, ``_finish``.
     """
 
+    def _edge_game(self, p: int):
+        """The edge-game of the path's p-th edge (None when no route is known)."""
+        return None if self.route is None else self.route.edge_game(self.mission.edges[p])
+
+    def _on_stop(self, idx: int) -> None:
+        """Hook: the edge-game stopped (L detections) during stage ``idx``."""
+
+    def _apply_flags(self, idx: int) -> None:
+        for flag in sorted(self.flags.get(self.seq_of[idx], ())):
+            self._flag(idx, flag)
+
+    def _flag(self, idx: int, flag: str) -> None:
+        """An ATTACK / DETECTED report for stage ``idx``: the stopping state after L detections."""
+        d = self.decisions[idx]
+        if flag == "attack" and not d.attack:
+            self.decisions[idx] = replace(d, attack=True)
+        elif flag == "detected" and not d.detected:
+            note = d.note
+            if not d.defend and not d.missed:
+                note = "detected by the previous stage's countermeasure (still on at the leg start)"
+            self.decisions[idx] = d = replace(d, detected=True, note=note)
+            p = d.path_index
+            self.l[p] += 1
+            game = self._edge_game(p)
+            if game is not None and self.l[p] >= int(game.detections) and not self.stopped[p]:
+                self.stopped[p] = True
+                self.event("STOP", f"edge-game over after {self.l[p]} detection(s): countermeasure "
+                           "off for the rest of the edge", d.seq, idx)
+                self._on_stop(idx)
+
+    def _on_heartbeat(self, armed: bool) -> None:
+        if armed and not self.armed_seen:
+            self.armed_seen = True
+            self.event("ARMED")
+        elif not armed and self.armed_seen and not self.done:
+            self.event("DISARMED")
+            done = self.next_idx >= len(self.keys)
+            if done:
+                self._start_end()
+            elif self.open_idx is not None:
+                self._close(self.open_idx)
+            self._finish(done, "landed and disarmed" if done else
+                         "the vehicle disarmed before the end of the mission")
+
     def _on_current(self, seq: int, state: int) -> None:
         idx = self.index_of.get(seq)
         if idx is not None:
@@ -155,31 +199,12 @@ class StageBook(ProgressRules, _Base):
             self.cm_on = dec.defend
         self._apply_flags(idx)
 
-    def _apply_flags(self, idx: int) -> None:
-        seq = self.seq_of[idx]
-        for flag in sorted(self.flags.get(seq, ())):
-            self._flag(idx, flag)
-
-    def _flag(self, idx: int, flag: str) -> None:
-        d = self.decisions[idx]
-        if flag == "attack" and not d.attack:
-            self.decisions[idx] = replace(d, attack=True)
-        elif flag == "detected" and not d.detected:
-            note = d.note
-            if not d.defend and not d.missed:
-                note = "detected by the previous stage's countermeasure (still on at the leg start)"
-            self.decisions[idx] = d = replace(d, detected=True, note=note)
-            p = d.path_index
-            self.l[p] += 1
-            game = self.route.edge_game(self.mission.edges[p])
-            if self.l[p] >= int(game.detections) and not self.stopped[p]:
-                self.stopped[p] = True
-                self.event("STOP", f"edge-game over after {self.l[p]} detection(s): countermeasure "
-                           "off for the rest of the edge", d.seq, idx)
-                if self.live and self.cm_on is not False and idx == self.open_idx:
-                    text, ack, _, _ = self._command(False)
-                    self.cm_on = False
-                    self.decisions[idx] = replace(self.decisions[idx], release=text, release_ack=ack)
+    def _on_stop(self, idx: int) -> None:
+        """The edge-game just stopped during the open stage: the countermeasure goes off now."""
+        if self.live and self.cm_on is not False and idx == self.open_idx:
+            text, ack, _, _ = self._command(False)
+            self.cm_on = False
+            self.decisions[idx] = replace(self.decisions[idx], release=text, release_ack=ack)
 
     def _close(self, idx: int) -> None:
         d = self.decisions[idx]

@@ -101,11 +101,8 @@ class StageRebuilder(ProgressRules):
         self.events.append(FlightEvent(self.now if t is None else t, kind, text, seq, p, k, vt,
                                        lat, lon, alt))
 
-    def _game(self, p: int):
-        return None if self.route is None else self.route.edge_game(self.mission.edges[p])
-
     def _defend_probability(self, p: int, k: int) -> float:
-        game = self._game(p)
+        game = self._edge_game(p)
         if game is None:
             return _NAN
         Y = np.asarray(game.defender_by_detections, dtype=float)
@@ -152,27 +149,6 @@ class StageRebuilder(ProgressRules):
             self.wait_start = self.now
         else:
             self._apply_flags(idx)
-
-    def _apply_flags(self, idx: int) -> None:
-        for flag in sorted(self.flags.get(self.seq_of[idx], ())):
-            self._flag(idx, flag)
-
-    def _flag(self, idx: int, flag: str) -> None:
-        d = self.decisions[idx]
-        if flag == "attack" and not d.attack:
-            self.decisions[idx] = replace(d, attack=True)
-        elif flag == "detected" and not d.detected:
-            note = d.note
-            if not d.defend and not d.missed:
-                note = "detected by the previous stage's countermeasure (still on at the leg start)"
-            self.decisions[idx] = d = replace(d, detected=True, note=note)
-            p = d.path_index
-            self.l[p] += 1
-            game = self._game(p)
-            if game is not None and self.l[p] >= int(game.detections) and not self.stopped[p]:
-                self.stopped[p] = True
-                self.event("STOP", f"edge-game over after {self.l[p]} detection(s): countermeasure "
-                           "off for the rest of the edge", d.seq, idx)
 
     def _close(self, idx: int) -> None:
         d = self.decisions[idx]
@@ -369,20 +345,6 @@ class StageRebuilder(ProgressRules):
         self.event("ATTACK" if flag == "attack" else "DETECTED", f"{kind} seq={seq}", seq, idx)
         if idx is not None and idx in self.decisions and idx not in self.deferred:
             self._flag(idx, flag)
-
-    def _on_heartbeat(self, armed: bool) -> None:
-        if armed and not self.armed_seen:
-            self.armed_seen = True
-            self.event("ARMED")
-        elif not armed and self.armed_seen and not self.done:
-            self.event("DISARMED")
-            done = self.next_idx >= len(self.keys)
-            if done:
-                self._start_end()
-            elif self.open_idx is not None:
-                self._close(self.open_idx)
-            self._finish(done, "landed and disarmed" if done else
-                         "the vehicle disarmed before the end of the mission")
 
     # -------------------------------------------------------------------------- outcome
     def finish(self, t_end: float) -> list[StageDecision]:
