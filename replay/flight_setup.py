@@ -5,17 +5,14 @@ and the flight's summary text.
 
 from __future__ import annotations
 
-import os
-import uuid
 from typing import Any
 
 import numpy as np
 import rerun as rr
 
-from . import entities as ent
 from .blueprint import flight_blueprint
 from .errors import ReplayError
-from .recorder import RecordingSetup
+from .recorder import RecordingSetup, check_output, new_stream
 from .viewer import ViewerProcess, spawn_viewer
 
 __all__ = ["flight_only_setup", "summary_text"]
@@ -44,19 +41,8 @@ def flight_only_setup(rrd: Any, spawn: bool, viewer: ViewerProcess | None,
     lat = np.asarray([it.lat for it in mission.items if it.x or it.y] if mission else [])
     lon = np.asarray([it.lon for it in mission.items if it.x or it.y] if mission else [])
     blueprint = flight_blueprint(lat, lon)
-    stream = rr.RecordingStream(ent.APPLICATION_ID, recording_id=uuid.uuid4())
-    if not stream.is_enabled():
-        raise ReplayError("rerun logging is disabled (environment RERUN=off): nothing would be "
-                          "recorded")
-    path = None
-    if rrd is not None:
-        path = os.fspath(rrd)
-        parent = os.path.dirname(os.path.abspath(path))
-        if not os.path.isdir(parent):
-            raise ReplayError(f"{path}: cannot write the recording: directory {parent} does not "
-                              "exist")
-        if os.path.isdir(path):
-            raise ReplayError(f"{path}: cannot write the recording: is a directory")
+    stream = new_stream()
+    path = check_output(rrd)
     spawned = spawn and viewer is None
     if spawned:
         viewer = spawn_viewer()

@@ -98,6 +98,31 @@ def policy_edges(route, *, max_edges: int = MAX_POLICY_EDGES) -> tuple[int, ...]
     return tuple(int(e) for e in np.flatnonzero((use > _EPS) | (att > _EPS)))
 
 
+def new_stream() -> rr.RecordingStream:
+    """A dedicated recording stream (never rerun's global one)."""
+    stream = rr.RecordingStream(ent.APPLICATION_ID, recording_id=uuid.uuid4())
+    if not stream.is_enabled():
+        raise ReplayError("rerun logging is disabled (environment RERUN=off): nothing would be "
+                          "recorded")
+    return stream
+
+
+def check_output(rrd) -> str | None:
+    """The .rrd path as a string, after checking it can be written (one-line ReplayError)."""
+    if rrd is None:
+        return None
+    path = os.fspath(rrd)
+    parent = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(parent):
+        raise ReplayError(f"{path}: cannot write the recording: directory {parent} "
+                          "does not exist")
+    if os.path.isdir(path):
+        raise ReplayError(f"{path}: cannot write the recording: is a directory")
+    if not os.access(path if os.path.exists(path) else parent, os.W_OK):
+        raise ReplayError(f"{path}: cannot write the recording: permission denied")
+    return path
+
+
 def recording_for(route, *, rrd: str | os.PathLike | None = None, spawn: bool = False,
                   flight_panels: Sequence = (), max_policy_edges: int = MAX_POLICY_EDGES,
                   viewer: ViewerProcess | None = None) -> RecordingSetup:
@@ -122,22 +147,9 @@ def recording_for(route, *, rrd: str | os.PathLike | None = None, spawn: bool = 
     """
     edges = policy_edges(route, max_edges=max_policy_edges)
     blueprint = build_blueprint(route, policy_edges=edges, flight_panels=flight_panels)
-    stream = rr.RecordingStream(ent.APPLICATION_ID, recording_id=uuid.uuid4())
-    if not stream.is_enabled():
-        raise ReplayError("rerun logging is disabled (environment RERUN=off): nothing would be "
-                          "recorded")
+    stream = new_stream()
     sinks = []
-    path = None
-    if rrd is not None:
-        path = os.fspath(rrd)
-        parent = os.path.dirname(os.path.abspath(path))
-        if not os.path.isdir(parent):
-            raise ReplayError(f"{path}: cannot write the recording: directory {parent} "
-                              "does not exist")
-        if os.path.isdir(path):
-            raise ReplayError(f"{path}: cannot write the recording: is a directory")
-        if not os.access(path if os.path.exists(path) else parent, os.W_OK):
-            raise ReplayError(f"{path}: cannot write the recording: permission denied")
+    path = check_output(rrd)
     spawned = spawn and viewer is None
     if spawned:
         viewer = spawn_viewer()
