@@ -14,12 +14,11 @@ import math
 import sys
 from typing import Any
 
+from planner import SOLVERS
 from planner.errors import MissionError
 
 __all__ = ["register", "run_fly", "run_simulate", "render_flight", "render_simulation",
            "PrintObserver"]
-
-SOLVERS = ("auto", "enumerate", "flow", "double-oracle", "algorithm1")
 
 
 def _edge_arg(text: str) -> tuple[str, str]:

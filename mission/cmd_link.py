@@ -15,6 +15,7 @@ import secrets
 import time
 from pathlib import Path
 
+from planner import SOLVERS
 from planner.errors import MissionError
 
 END_ACTIONS = ("land", "rtl", "loiter")
@@ -25,7 +26,7 @@ def _common_mission_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=None,
                    help="sortie seed: draws the path (and --bake decisions); default random")
     p.add_argument("--solver", default="auto",
-                   choices=("auto", "enumerate", "flow", "double-oracle", "algorithm1"))
+                   choices=SOLVERS)
     p.add_argument("--end", choices=END_ACTIONS, default="land", help="end action at the goal")
     p.add_argument("--bake", action="store_true",
                    help="write the per-stage defend decisions drawn from y_k* as DO items")

@@ -6,9 +6,8 @@ import argparse
 import json
 import sys
 
+from planner import SOLVERS
 from planner.errors import GameError
-
-SOLVERS = ("auto", "enumerate", "flow", "double-oracle", "algorithm1")
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -18,8 +18,11 @@ from .errors import GameError, MetaGameError, RoadmapError, SecureRouteError, So
 __all__ = [
     "GameError", "MetaGameError", "RoadmapError", "SecureRouteError", "SolverLimitError",
     "load_roadmap", "roadmap_from_dict", "save_roadmap", "solve", "edge_costs",
-    "solve_edge_game", "solve_matrix_game", "solve_meta_game",
+    "solve_edge_game", "solve_matrix_game", "solve_meta_game", "SOLVERS",
 ]
+
+#: meta-game solvers (see :func:`planner.meta_game.solve_meta_game`)
+SOLVERS = ("auto", "enumerate", "flow", "parametric", "double-oracle", "algorithm1")
 
 _LAZY = {
     "load_roadmap": "roadmap", "roadmap_from_dict": "roadmap", "save_roadmap": "roadmap",

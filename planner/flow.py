@@ -162,6 +162,30 @@ def flow_meta_game(graph: CostGraph, *, budget: int = 1, tol: float = 1e-9,
     if nC:
         q[cand] = np.clip(-np.asarray(res.ineqlin.marginals), 0.0, 1.0)
 
+    return finish_flow(graph, solver="flow", at=at, ae=ae, f=f, q=q, value=value, budget=budget,
+                       B=B, att=att, heur=heur, tol=tol, t0=t0, rounds=1,
+                       what=f"flow LP (HiGHS, {nA} arcs, {nC} attack rows, t "
+                            f"{'free' if exact else '>= 0'}, B={B}"
+                            f"{', exact attackable set' if exact else ', at-most-B game'})")
+
+
+def finish_flow(graph: CostGraph, *, solver: str, at: np.ndarray, ae: np.ndarray, f: np.ndarray,
+                q: np.ndarray, value: float, budget: int, B: int, att: np.ndarray | None,
+                heur: tuple, tol: float, t0: float, rounds: int, what: str) -> MetaGameResult:
+    """Equilibrium result from an optimal edge-usage flow and attack marginals.
+
+    ``f`` is the flow on arcs (tails ``at`` in the graph's numbering, edges ``ae``; parallel
+    arcs allowed), ``q`` (E,) the attack marginals (the LP dual). Paths by flow decomposition,
+    attack sets by the comb decomposition; both bounds certified by the best-response oracles.
+
+    References
+    ----------
+    Eq. (MGZS-sol); Ahuja, Magnanti, Orlin, Sec. 3.5 (flow decomposition).
+    """
+    exact = att is not None
+    E = graph.n_edges
+    oracle = graph.nominal_oracle
+
     # -- defender: net flow per edge -> paths -----------------------------------------------
     net = np.zeros(E)
     np.add.at(net, ae, np.where(at == graph.tail[ae], f, -f))
@@ -191,16 +215,14 @@ def flow_meta_game(graph: CostGraph, *, budget: int = 1, tol: float = 1e-9,
     lower, _ = defender_best_response(oracle, marginals_of(sets, probs))
     gap = upper - lower
     status = 0 if gap <= scale_tol else 2
-    msg = (f"flow LP (HiGHS, {nA} arcs, {nC} attack rows, t {'free' if exact else '>= 0'}, "
-           f"B={B}{', exact attackable set' if exact else ', at-most-B game'}); "
-           f"flow decomposition: {len(paths)} paths, {n_cycles} cycles cancelled; "
+    msg = (f"{what}; flow decomposition: {len(paths)} paths, {n_cycles} cycles cancelled; "
            f"comb decomposition of dual marginals: {len(sets)} attack sets"
            + (f"; {restored} off-support marginals kept" if restored else "")
            + ("" if status == 0 else f"; LP precision: gap {gap:.3g}"))
     value = min(max(value, lower), upper)
-    return make_result(graph, solver="flow", value=value, path_edges=paths, path_probs=weights,
+    return make_result(graph, solver=solver, value=value, path_edges=paths, path_probs=weights,
                        attacks=sets, attack_probs=probs, heuristic=heur, budget=budget,
-                       rounds=1, lower=lower, upper=upper, status=status, message=msg,
+                       rounds=rounds, lower=lower, upper=upper, status=status, message=msg,
                        seconds=time.perf_counter() - t0)
 
 

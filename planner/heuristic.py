@@ -66,6 +66,25 @@ def _algorithm1(graph: CostGraph, budget: int):
     return (tuple(int(e) for e in edges), attack, value), oracle
 
 
+def heuristic_bound(graph: CostGraph, budget: int, B: int, attackable: np.ndarray | None):
+    """Algorithm 1's path, its best attack and what that concedes: ``ub >= W_NE``.
+
+    Returns
+    -------
+    heuristic, ub, attack
+        ``(nodes, edges, L_SEA)``, ``m(pi_SP) + max_A delta(pi_SP & A)`` and that ``A``.
+
+    References
+    ----------
+    Algorithm 1; Eq. (meta-game_W_matrix) for the path's worst attack.
+    """
+    (hedges, _, hval), _ = _algorithm1(graph, budget)
+    gain, attack = attacker_best_response(graph, {e: 1.0 for e in hedges}, B, attackable,
+                                          known=hedges)
+    ub = float(graph.nominal[list(hedges)].sum()) + gain
+    return (graph.node_path(hedges), hedges, hval), ub, attack
+
+
 def algorithm1_meta_game(graph: CostGraph, *, budget: int = 1) -> MetaGameResult:
     """Algorithm 1 as a :class:`MetaGameResult` (``solver="algorithm1"``).
 

@@ -33,6 +33,7 @@ from __future__ import annotations
 import math
 import time
 
+from . import SOLVERS
 from .costgraph import CostGraph
 from .double_oracle import double_oracle_meta_game
 from .enumerate import MAX_PATHS, _solve_enumerated, enumerate_meta_game, meta_game_matrix, \
@@ -41,12 +42,12 @@ from .errors import MetaGameError, SolverLimitError
 from .flow import flow_meta_game
 from .heuristic import algorithm1, algorithm1_meta_game
 from .meta_result import MetaGameResult, _check_budget, negative_delta
+from .parametric import parametric_meta_game
 
 __all__ = ["MetaGameResult", "CostGraph", "solve_meta_game", "enumerate_meta_game",
-           "flow_meta_game", "double_oracle_meta_game", "algorithm1", "algorithm1_meta_game",
+           "flow_meta_game", "parametric_meta_game", "double_oracle_meta_game", "algorithm1", "algorithm1_meta_game",
            "meta_game_matrix", "simple_paths", "negative_delta", "SOLVERS", "AUTO_MAX_PATHS", "AUTO_MAX_EDGES"]
 
-SOLVERS = ("auto", "enumerate", "flow", "double-oracle", "algorithm1")
 #: ``auto`` enumerates when the graph has at most this many edges ...
 AUTO_MAX_EDGES = 2000
 #: ... and at most this many simple paths (counted with a small step budget).
@@ -63,13 +64,12 @@ def solve_meta_game(graph: CostGraph, *, solver: str = "auto", budget: int = 1,
     Parameters
     ----------
     graph : CostGraph
-    solver : {"auto", "enumerate", "flow", "double-oracle", "algorithm1"}
-        ``"auto"``: enumerate if the graph has at most ``AUTO_MAX_EDGES`` edges and at most
-        ``AUTO_MAX_PATHS`` = 256 simple paths (enumerated lazily, at most 50000 DFS steps) and
-        W has at most 50000 entries -- the paper's method, one LP, 2-4 ms (measured median on
-        random 6-17-node roadmaps; double oracle took 2-8 ms there, and overtakes
-        enumeration past a few hundred paths); else double oracle (exact, and the only
-        solver that stays fast to 10^6 nodes; the flow LP grows much faster past 10^5). If
+    solver : {"auto", "enumerate", "flow", "parametric", "double-oracle", "algorithm1"}
+        ``"auto"``: ``parametric`` when every ``w_e >= m_e >= 0`` (the paper's matrices: one
+        shortest-path run per equilibrium path and no LP; the fastest exact solver measured
+        from 4 to 10^6 nodes, see the README); otherwise enumeration if the graph has at most
+        ``AUTO_MAX_EDGES`` edges, at most ``AUTO_MAX_PATHS`` = 256 simple paths (enumerated
+        lazily, at most 50000 DFS steps) and W at most 50000 entries; else double oracle. If
         double oracle cannot run (``w_e < 0``, or ``delta_e < 0`` on a directed graph with
         cycles) auto falls back to enumeration (which refuses past ``max_paths``).
     budget : int
@@ -106,12 +106,19 @@ def solve_meta_game(graph: CostGraph, *, solver: str = "auto", budget: int = 1,
         return enumerate_meta_game(graph, budget=B, max_paths=max_paths)
     if solver == "flow":
         return flow_meta_game(graph, budget=B, tol=tol)
+    if solver == "parametric":
+        return parametric_meta_game(graph, budget=B, tol=tol)
     if solver == "double-oracle":
         return double_oracle_meta_game(graph, budget=B, tol=tol, max_rounds=max_rounds)
     if solver == "algorithm1":
         return algorithm1_meta_game(graph, budget=B)
     # auto
     t0 = time.perf_counter()
+    if not negative_delta(graph) and graph.nominal.min(initial=0.0) >= 0:
+        try:
+            return parametric_meta_game(graph, budget=B, tol=tol)
+        except SolverLimitError:
+            pass                      # pathological augmenting-path count: the others below
     if graph.n_edges <= AUTO_MAX_EDGES:
         try:
             found = simple_paths(graph, AUTO_MAX_PATHS, max_steps=_AUTO_STEPS)

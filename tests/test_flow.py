@@ -129,14 +129,16 @@ def test_scaling_smoke_double_oracle_equals_flow(budget):
     g = geometric_graph(5000, seed=budget)
     do = solve_meta_game(g, solver="double-oracle", budget=budget)
     fl = solve_meta_game(g, solver="flow", budget=budget)
-    assert do.status == 0 and fl.status == 0
+    pm = solve_meta_game(g, solver="parametric", budget=budget)
+    assert do.status == 0 and fl.status == 0 and pm.status == 0
     assert abs(do.value - fl.value) <= 1e-9 * max(1.0, abs(fl.value))
+    assert abs(pm.value - fl.value) <= 1e-9 * max(1.0, abs(fl.value))
     heur = solve_meta_game(g, solver="algorithm1", budget=budget)
     assert heur.value >= do.value - 1e-9 * do.value
     # equilibrium check with networkx (independent of the planner's Dijkstra oracle)
     G = nx.Graph()
     delta = g.attacked - g.nominal
-    for r in (do, fl):
+    for r in (do, fl, pm):
         q = r.attack_marginals
         for e, (u, v) in enumerate(zip(g.tail.tolist(), g.head.tolist())):
             G.add_edge(u, v, weight=float(g.nominal[e] + delta[e] * q[e]))
@@ -157,5 +159,5 @@ def test_flow_matches_reference_with_parallel_edges():
                   nominal=[20.0, 25.0, 10.0, 10.0], attacked=[60.0, 30.0, 35.0, 35.0],
                   directed=False, source=0, target=2)
     ref = reference_game(g, 1)
-    for solver in ("flow", "double-oracle", "enumerate"):
+    for solver in ("flow", "parametric", "double-oracle", "enumerate"):
         check_equilibrium(g, solve_meta_game(g, solver=solver), 1, ref)

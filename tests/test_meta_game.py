@@ -20,7 +20,7 @@ from planner.errors import MetaGameError, SolverLimitError
 from planner.meta_game import algorithm1, enumerate_meta_game, meta_game_matrix, \
     negative_delta, simple_paths, solve_meta_game
 
-EXACT = ("enumerate", "flow", "double-oracle", "auto")
+EXACT = ("enumerate", "flow", "parametric", "double-oracle", "auto")
 
 # -- the paper's simple network (Section IV, Fig. simple_network) ---------------------------
 W_NE = 86.648285585169          # issue text
@@ -52,7 +52,7 @@ def test_simple_network(solver, directed):
     probs = dict(zip(r.paths, r.path_probabilities))
     assert probs[(0, 2)] == pytest.approx(0.393, abs=5e-4)          # errata: ~0.39, not > 0.5
     assert probs[(0, 1, 2)] == pytest.approx(1 - probs[(0, 2)], abs=1e-12)
-    assert r.status == 0 and r.solver in ("enumerate", "flow", "double-oracle")
+    assert r.status == 0 and r.solver in ("enumerate", "flow", "parametric", "double-oracle")
     check_equilibrium(g, r, 1)
 
 
@@ -198,8 +198,8 @@ def test_enumerate_refuses_quickly():
     with pytest.raises(SolverLimitError, match="double-oracle"):
         solve_meta_game(g, solver="enumerate")
     assert time.perf_counter() - t0 < 10.0
-    r = solve_meta_game(g)                     # auto -> double oracle
-    assert r.solver == "double-oracle" and r.status == 0
+    r = solve_meta_game(g)                     # auto -> parametric
+    assert r.solver == "parametric" and r.status == 0
 
 
 def test_enumerate_step_budget_on_dead_ends():

@@ -1,0 +1,216 @@
+"""The fast exact meta-game solver: parametric min-cost flow by successive shortest paths.
+
+When every ``delta_e = w_e - m_e >= 0`` (the paper's matrices) the meta-game is the edge-usage
+LP of :mod:`planner.flow` (Washburn & Wood 1995),
+
+    W_NE = min_{x unit s-t flow, t >= 0}  m.x + B t + sum_e max(0, delta_e x_e - t).
+
+For a fixed ``t`` this is a min-cost flow with two parallel arcs per edge direction: cost
+``m_e`` up to capacity ``t / delta_e`` and cost ``w_e`` beyond (convex, piecewise linear).
+Scaling the flow by ``d = kappa / t`` gives ``W_NE = min_{d > 0} (B kappa + G(d)) / d`` where
+``G(d)`` is the min cost of sending ``d`` units with capacities ``kappa / delta_e``. ``G`` is
+convex and piecewise linear, and successive shortest paths (SSP, reduced costs on node
+potentials) walk its breakpoints in order: the slope of segment ``i`` is the length ``l_i`` of
+the ``i``-th augmenting path. ``(B kappa + G(d)) / d`` is smallest at the first breakpoint where
+``l_{i+1} d - G(d) >= B kappa``, i.e. after as many shortest-path runs as the equilibrium has
+paths (plus saturated detours), with no LP at all. At that breakpoint the potentials before and
+after the last run are both optimal duals of the flow problem; the convex combination with
+``sum_e kappa mu_e / delta_e = B kappa`` is the attacker's side: ``q_e = mu_e / delta_e`` with
+``mu_e = max(0, pi_v - pi_u - m_e)``, ``sum q = B`` and ``dist_{m + delta q}(s, t) = W_NE``. If the
+next augmenting path has unlimited capacity first, the optimum is ``t = 0`` (that path alone).
+
+The graph is pruned to the arcs of Algorithm 1's ellipse first (exact, see
+:meth:`CostGraph.ellipse_arcs`), and the result goes through the same flow decomposition, comb
+decomposition and certified bounds as the flow LP (:func:`planner.flow.finish_flow`).
+
+References
+----------
+S. Banik, S. D. Bopardikar, Eqs. (meta-game_W_matrix), (MGZS-sol), Algorithm 1 (seed bound);
+A. Washburn, K. Wood, "Two-person zero-sum games for network interdiction", Oper. Res. 43(2),
+1995; R. Ahuja, T. Magnanti, J. Orlin, "Network Flows", Sec. 9.7 (successive shortest paths)
+and Sec. 11 (parametric analysis).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import dijkstra
+
+from .costgraph import CostGraph
+from .errors import MetaGameError, SolverLimitError
+from .flow import finish_flow
+from .meta_result import MetaGameResult, budget_semantics, require_nonnegative_attacked
+
+__all__ = ["parametric_meta_game"]
+
+_INF = np.inf
+
+
+def parametric_meta_game(graph: CostGraph, *, budget: int = 1, tol: float = 1e-9,
+                         max_paths: int | None = None) -> MetaGameResult:
+    """Exact meta-game equilibrium by parametric min-cost flow (successive shortest paths).
+
+    Parameters
+    ----------
+    graph : CostGraph
+        Needs ``w_e >= m_e >= 0`` on every edge (every ``delta_e >= 0``; else use
+        ``double-oracle`` or ``enumerate``).
+    budget : int
+        Attack budget B ("at most B" game, same value when every ``delta_e >= 0``).
+    tol : float
+        Relative gap of the certified bounds accepted as solved (status 0).
+    max_paths : int, optional
+        Limit on augmenting paths (default ``4 * arcs + 16``); past it ``SolverLimitError``.
+
+    Returns
+    -------
+    MetaGameResult
+        ``solver="parametric"``, ``rounds`` = shortest-path runs.
+
+    Raises
+    ------
+    MetaGameError
+        ``w_e < 0`` or some ``delta_e < 0``.
+    SolverLimitError
+        More augmenting paths than ``max_paths``.
+
+    References
+    ----------
+    Eq. (MGZS-sol) via the edge-usage LP (Washburn & Wood 1995); successive shortest paths
+    (Ahuja, Magnanti, Orlin, Sec. 9.7).
+    """
+    from .heuristic import heuristic_bound
+
+    t0 = time.perf_counter()
+    require_nonnegative_attacked(graph, "parametric")
+    if np.any(graph.nominal < 0):
+        raise MetaGameError("parametric: a nominal cost m_e is negative; use solver='enumerate'")
+    B, att = budget_semantics(graph, budget)
+    if att is not None:
+        raise MetaGameError("parametric: some edge has w_e < m_e (the exact-B game); "
+                            "use solver='double-oracle'")
+    heur, ub, _ = heuristic_bound(graph, budget, B, att)
+    arcs = graph.ellipse_arcs(ub)
+    net = _Network(graph, arcs)
+    lim = 4 * net.J + 16 if max_paths is None else int(max_paths)
+    f, pi, runs, how = net.solve(B, lim)
+    delta = graph.delta
+    # attack marginals from the potentials: q_e = max(0, pi_v - pi_u - m_e) / delta_e
+    capped = net.cap < _INF
+    mu = np.maximum(pi[net.head] - pi[net.tail] - net.cost, 0.0)
+    q = np.zeros(graph.n_edges)
+    j = np.flatnonzero(capped & (mu > 0))
+    np.maximum.at(q, net.edge[j], mu[j] / delta[net.edge[j]])
+    q = np.minimum(q, 1.0)
+    value = float(pi[net.t] - pi[net.s])
+    return finish_flow(graph, solver="parametric", at=net.nodes[net.tail], ae=net.edge, f=f,
+                       q=q, value=value, budget=budget, B=B, att=None, heur=heur, tol=tol,
+                       t0=t0, rounds=runs,
+                       what=f"parametric min-cost flow (successive shortest paths: {runs} "
+                            f"runs on {arcs.size} arcs, {how}, B={B}, at-most-B game)")
+
+
+class _Network:
+    """The flow network on the pruned arcs: per arc a cost-``m`` arc (capacity ``kappa /
+    delta``, unlimited if ``delta = 0``) and, if ``delta > 0``, an unlimited cost-``w`` arc;
+    the residual graph's CSR pattern (forward and backward candidates per node pair) is fixed,
+    only its weights change per run."""
+
+    def __init__(self, g: CostGraph, arcs: np.ndarray) -> None:
+        at, ah, ae = g.arc_tail[arcs], g.arc_head[arcs], g.arc_edge[arcs]
+        self.nodes = np.unique(np.concatenate([at, ah, [g.source, g.target]]))
+        n = self.nodes.size
+        ti, hi = np.searchsorted(self.nodes, at), np.searchsorted(self.nodes, ah)
+        self.s = int(np.searchsorted(self.nodes, g.source))
+        self.t = int(np.searchsorted(self.nodes, g.target))
+        m, delta = g.nominal[ae], g.delta[ae]
+        pos = delta > 0
+        self.kappa = float(delta[pos].max()) if pos.any() else 1.0
+        cap1 = np.full(ae.size, _INF)
+        cap1[pos] = self.kappa / delta[pos]
+        k = np.flatnonzero(pos)
+        self.tail = np.concatenate([ti, ti[k]])
+        self.head = np.concatenate([hi, hi[k]])
+        self.edge = np.concatenate([ae, ae[k]])
+        self.cost = np.concatenate([m, m[k] + delta[k]])
+        self.cap = np.concatenate([cap1, np.full(k.size, _INF)])
+        self.J = J = self.tail.size
+        # candidates: j forward (tail -> head), J + j backward (head -> tail)
+        cu = np.concatenate([self.tail, self.head])
+        cv = np.concatenate([self.head, self.tail])
+        key = cu * n + cv
+        self.order = np.argsort(key, kind="stable")
+        skey = key[self.order]
+        first = np.ones(skey.size, dtype=bool)
+        first[1:] = skey[1:] != skey[:-1]
+        self.starts = np.flatnonzero(first)
+        self.ends = np.append(self.starts[1:], skey.size)
+        ukeys = skey[self.starts]
+        rows = ukeys // n
+        indptr = np.zeros(n + 1, dtype=np.int32)
+        indptr[1:] = np.cumsum(np.bincount(rows, minlength=n))
+        self.keys = ukeys
+        self.n = n
+        self.mat = sp.csr_matrix((np.zeros(ukeys.size), (ukeys - rows * n).astype(np.int32),
+                                  indptr), shape=(n, n))
+        self.cap_eps = 1e-12 * max(1.0, float(np.max(cap1[np.isfinite(cap1)], initial=1.0)))
+        self._J2 = 2 * J
+
+    def solve(self, B: int, limit: int) -> tuple[np.ndarray, np.ndarray, int, str]:
+        """SSP until the breakpoint where ``l d - G(d) >= B kappa``; returns the flow per arc
+        scaled to one unit, the optimal potentials, the number of runs and how it ended."""
+        J, target = self.J, B * self.kappa
+        f = np.zeros(J)
+        pi = np.zeros(self.n)
+        prev = None              # (pi, slope) of the last segment
+        d = 0.0
+        for runs in range(1, limit + 1):
+            rc = self.cost + pi[self.tail] - pi[self.head]
+            cand = np.empty(2 * J)
+            cand[:J] = np.where(self.cap - f > self.cap_eps, np.maximum(rc, 0.0), _INF)
+            cand[J:] = np.where(f > self.cap_eps, np.maximum(-rc, 0.0), _INF)
+            self.mat.data[:] = np.minimum.reduceat(cand[self.order], self.starts)
+            dist, pred = dijkstra(self.mat, directed=True, indices=self.s,
+                                  return_predecessors=True)
+            dt = float(dist[self.t])
+            if not np.isfinite(dt):
+                raise MetaGameError("parametric: the goal is not reachable in the residual "
+                                    "network")
+            pi = pi + np.minimum(dist, dt)
+            slope = float(pi[self.t] - pi[self.s])
+            g = float(self.cost @ f)
+            h = slope * d - g
+            if d > 0 and h >= target:
+                # breakpoint: combine the two optimal duals so that sum_e q_e = B
+                pi0, slope0 = prev
+                h0 = slope0 * d - g
+                lam = (h - target) / (h - h0) if h > h0 else 0.0
+                pi = lam * pi0 + (1.0 - lam) * pi
+                return f / d, pi, runs, "breakpoint"
+            # the augmenting path, candidate by candidate
+            v, steps = self.t, []
+            while v != self.s:
+                u = int(pred[v])
+                gi = int(np.searchsorted(self.keys, u * self.n + v))
+                grp = self.order[self.starts[gi]:self.ends[gi]]
+                c = grp[np.argmin(cand[grp])]
+                steps.append(int(c))
+                v = u
+            fw = np.array([c for c in steps if c < J], dtype=np.int64)
+            bw = np.array([c - J for c in steps if c >= J], dtype=np.int64)
+            room = min(float(np.min(self.cap[fw] - f[fw], initial=_INF)),
+                       float(np.min(f[bw], initial=_INF)))
+            if not np.isfinite(room):
+                # the cheapest way to send more is unlimited: t = 0, that path alone
+                x = np.zeros(J)
+                x[fw] = 1.0
+                return x, pi, runs, "unlimited path (t = 0)"
+            f[fw] += room
+            f[bw] -= room
+            d += room
+            prev = (pi, slope)
+        raise SolverLimitError(f"parametric: more than {limit} augmenting paths; "
+                               "use solver='double-oracle'")
