@@ -28,6 +28,9 @@ from scipy.sparse.csgraph import breadth_first_order, dijkstra
 from .errors import MetaGameError
 from .shortest_path import ArcIndex, ShortestPathOracle
 
+#: below this many arcs, reachability is a plain Python BFS (faster than building a CSR)
+_SMALL_ARCS = 2000
+
 __all__ = ["CostGraph", "ShortestPathOracle"]
 
 
@@ -173,19 +176,33 @@ class CostGraph:
     @cached_property
     def reachable_from_source(self) -> np.ndarray:
         """bool (n,): nodes reachable from the source."""
-        order = breadth_first_order(self._pattern, self.source, directed=True,
-                                    return_predecessors=False)
-        mask = np.zeros(self.n_nodes, dtype=bool)
-        mask[order] = True
-        return mask
+        return self._reach(self.arc_tail, self.arc_head, self.source, self._pattern_fn)
 
     @cached_property
     def reaches_target(self) -> np.ndarray:
         """bool (n,): nodes from which the target is reachable."""
-        pat = self._pattern if not self.directed else self._pattern.T.tocsr()
-        order = breadth_first_order(pat, self.target, directed=True,
-                                    return_predecessors=False)
+        return self._reach(self.arc_head, self.arc_tail, self.target,
+                           lambda: self._pattern if not self.directed
+                           else self._pattern.T.tocsr())
+
+    def _pattern_fn(self) -> sp.csr_array:
+        return self._pattern
+
+    def _reach(self, frm: np.ndarray, to: np.ndarray, root: int, pattern) -> np.ndarray:
         mask = np.zeros(self.n_nodes, dtype=bool)
+        if frm.size <= _SMALL_ARCS:        # plain BFS: no sparse matrix for small roadmaps
+            adj: dict[int, list[int]] = {}
+            for u, v in zip(frm.tolist(), to.tolist()):
+                adj.setdefault(u, []).append(v)
+            seen, stack = {root}, [root]
+            while stack:
+                for v in adj.get(stack.pop(), ()):
+                    if v not in seen:
+                        seen.add(v)
+                        stack.append(v)
+            mask[list(seen)] = True
+            return mask
+        order = breadth_first_order(pattern(), root, directed=True, return_predecessors=False)
         mask[order] = True
         return mask
 
@@ -265,6 +282,16 @@ class CostGraph:
         ok &= (ah != self.source) & (at != self.target) & (at != ah)
         if usable is not None:
             ok &= usable[ae]
+        return np.flatnonzero(ok)
+
+    def candidate_arcs(self, bound: float) -> np.ndarray:
+        """:meth:`ellipse_arcs` on large graphs; on small ones (where the two extra Dijkstras
+        cost more than they save) every arc that can lie on a simple s-t path at all."""
+        if self.arc_tail.size > _SMALL_ARCS:
+            return self.ellipse_arcs(bound)
+        at, ah = self.arc_tail, self.arc_head
+        ok = self.reachable_from_source[at] & self.reaches_target[ah]
+        ok &= (ah != self.source) & (at != self.target) & (at != ah)
         return np.flatnonzero(ok)
 
     def node_path(self, edges: Sequence[int]) -> tuple[int, ...]:

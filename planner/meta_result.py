@@ -23,6 +23,7 @@ S. Banik, S. D. Bopardikar, Section II, Eqs. (meta-game_W_matrix), (MGZS-sol).
 
 from __future__ import annotations
 
+from bisect import bisect_right
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -161,27 +162,31 @@ def comb_decomposition(marginals: np.ndarray, *, atol: float = 1e-12
     the attacker's mix of Eq. (MGZS-sol) from its marginals.
     """
     q = np.clip(np.asarray(marginals, dtype=float), 0.0, 1.0)
-    q[q <= atol] = 0.0
-    idx = np.flatnonzero(q)
-    if idx.size == 0:
+    idx = np.flatnonzero(q > atol).tolist()
+    if not idx:
         return [], np.zeros(0)
-    c = np.concatenate([[0.0], np.cumsum(q[idx])])
+    qs = q[idx].tolist()
+    c = [0.0]
+    for v in qs:
+        c.append(c[-1] + v)
     total = c[-1]
-    if abs(total - round(total)) <= 1e-9:
-        c *= round(total) / total if total > 0 else 1.0
-    cuts = np.unique(np.concatenate([[0.0, 1.0], np.mod(c, 1.0)]))
-    cuts = cuts[(cuts >= 0.0) & (cuts <= 1.0)]
+    if abs(total - round(total)) <= 1e-9:      # round-off: make the sum the integer it is
+        r = round(total)
+        c = [v * (r / total) for v in c]
+        c[-1] = total = float(r)
+    cuts = sorted({0.0, 1.0, *(v % 1.0 for v in c)})
     sets: dict[tuple[int, ...], float] = {}
+    last = len(idx) - 1
     for a, b in zip(cuts[:-1], cuts[1:]):
         p = b - a
         if p <= atol:
             continue
-        u = 0.5 * (a + b)
-        teeth = u + np.arange(int(np.ceil(total)) + 1)
-        teeth = teeth[teeth < total]
-        pos = np.searchsorted(c, teeth, side="right") - 1   # interval [c_i, c_{i+1})
-        chosen = tuple(sorted(int(idx[k]) for k in np.unique(pos)))
-        sets[chosen] = sets.get(chosen, 0.0) + p
+        tooth, chosen = 0.5 * (a + b), set()
+        while tooth < total:                   # interval [c_i, c_{i+1}) holding the tooth
+            chosen.add(idx[min(bisect_right(c, tooth) - 1, last)])
+            tooth += 1.0
+        key = tuple(sorted(chosen))
+        sets[key] = sets.get(key, 0.0) + p
     keys = sorted(sets, key=lambda s: (-sets[s], s))
     probs = np.array([sets[k] for k in keys])
     return keys, probs / probs.sum()

@@ -37,12 +37,12 @@ import time
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.sparse.csgraph import dijkstra
 
 from .costgraph import CostGraph
 from .errors import MetaGameError, SolverLimitError
 from .flow import finish_flow
 from .meta_result import MetaGameResult, budget_semantics, require_nonnegative_attacked
+from .shortest_path import csr_dijkstra
 
 __all__ = ["parametric_meta_game"]
 
@@ -93,7 +93,7 @@ def parametric_meta_game(graph: CostGraph, *, budget: int = 1, tol: float = 1e-9
         raise MetaGameError("parametric: some edge has w_e < m_e (the exact-B game); "
                             "use solver='double-oracle'")
     heur, ub, _ = heuristic_bound(graph, budget, B, att)
-    arcs = graph.ellipse_arcs(ub)
+    arcs = graph.candidate_arcs(ub)
     net = _Network(graph, arcs)
     lim = 4 * net.J + 16 if max_paths is None else int(max_paths)
     f, pi, runs, how = net.solve(B, lim)
@@ -115,9 +115,10 @@ def parametric_meta_game(graph: CostGraph, *, budget: int = 1, tol: float = 1e-9
 
 class _Network:
     """The flow network on the pruned arcs: per arc a cost-``m`` arc (capacity ``kappa /
-    delta``, unlimited if ``delta = 0``) and, if ``delta > 0``, an unlimited cost-``w`` arc;
-    the residual graph's CSR pattern (forward and backward candidates per node pair) is fixed,
-    only its weights change per run."""
+    delta``, unlimited if ``delta = 0``) and, if ``delta > 0``, an unlimited cost-``w`` arc.
+
+    The residual graph's candidates (arc ``j`` forward, or backward as ``J + j``) are kept
+    sorted by node pair, so each run fills the fixed CSR pattern with one ``reduceat``."""
 
     def __init__(self, g: CostGraph, arcs: np.ndarray) -> None:
         at, ah, ae = g.arc_tail[arcs], g.arc_head[arcs], g.arc_edge[arcs]
@@ -138,78 +139,87 @@ class _Network:
         self.cost = np.concatenate([m, m[k] + delta[k]])
         self.cap = np.concatenate([cap1, np.full(k.size, _INF)])
         self.J = J = self.tail.size
-        # candidates: j forward (tail -> head), J + j backward (head -> tail)
         cu = np.concatenate([self.tail, self.head])
         cv = np.concatenate([self.head, self.tail])
         key = cu * n + cv
-        self.order = np.argsort(key, kind="stable")
-        skey = key[self.order]
+        self.order = order = np.argsort(key, kind="stable")     # sorted position -> candidate
+        skey = key[order]
+        self.cu, self.cv = cu[order], cv[order]
+        self.ccost = np.concatenate([self.cost, -self.cost])[order]
         first = np.ones(skey.size, dtype=bool)
         first[1:] = skey[1:] != skey[:-1]
         self.starts = np.flatnonzero(first)
-        self.ends = np.append(self.starts[1:], skey.size)
-        ukeys = skey[self.starts]
-        rows = ukeys // n
+        self.bounds = np.append(self.starts, skey.size).tolist()
+        self.keys = skey[self.starts]
+        rows = self.keys // n
         indptr = np.zeros(n + 1, dtype=np.int32)
         indptr[1:] = np.cumsum(np.bincount(rows, minlength=n))
-        self.keys = ukeys
         self.n = n
-        self.mat = sp.csr_matrix((np.zeros(ukeys.size), (ukeys - rows * n).astype(np.int32),
-                                  indptr), shape=(n, n))
+        self.mat = sp.csr_matrix((np.zeros(self.keys.size), (self.keys - rows * n)
+                                  .astype(np.int32), indptr), shape=(n, n))
         self.cap_eps = 1e-12 * max(1.0, float(np.max(cap1[np.isfinite(cap1)], initial=1.0)))
-        self._J2 = 2 * J
+        self.cap_list = self.cap.tolist()
+        self.lists = (self.mat.indptr.tolist(), self.mat.indices.tolist())
+        self.order_list = order.tolist()
 
     def solve(self, B: int, limit: int) -> tuple[np.ndarray, np.ndarray, int, str]:
         """SSP until the breakpoint where ``l d - G(d) >= B kappa``; returns the flow per arc
         scaled to one unit, the optimal potentials, the number of runs and how it ended."""
-        J, target = self.J, B * self.kappa
+        J, target, eps = self.J, B * self.kappa, self.cap_eps
+        cap, cost, order, n = self.cap, self.cost, self.order, self.n
         f = np.zeros(J)
-        pi = np.zeros(self.n)
+        room_all = np.empty(2 * J)
+        pi = np.zeros(n)
         prev = None              # (pi, slope) of the last segment
         d = 0.0
         for runs in range(1, limit + 1):
-            rc = self.cost + pi[self.tail] - pi[self.head]
-            cand = np.empty(2 * J)
-            cand[:J] = np.where(self.cap - f > self.cap_eps, np.maximum(rc, 0.0), _INF)
-            cand[J:] = np.where(f > self.cap_eps, np.maximum(-rc, 0.0), _INF)
-            self.mat.data[:] = np.minimum.reduceat(cand[self.order], self.starts)
-            dist, pred = dijkstra(self.mat, directed=True, indices=self.s,
-                                  return_predecessors=True)
+            room_all[:J] = cap - f
+            room_all[J:] = f
+            rc = self.ccost + pi[self.cu] - pi[self.cv]
+            cand = np.where(room_all[order] > eps, np.maximum(rc, 0.0), _INF)
+            self.mat.data[:] = np.minimum.reduceat(cand, self.starts)
+            # stop at t: the potential update below caps every distance at dist(t)
+            dist, pred = csr_dijkstra(self.mat, self.s, lists=self.lists, target=self.t)
             dt = float(dist[self.t])
-            if not np.isfinite(dt):
+            if dt == _INF:
                 raise MetaGameError("parametric: the goal is not reachable in the residual "
                                     "network")
             pi = pi + np.minimum(dist, dt)
             slope = float(pi[self.t] - pi[self.s])
-            g = float(self.cost @ f)
+            g = float(cost @ f)
             h = slope * d - g
             if d > 0 and h >= target:
                 # breakpoint: combine the two optimal duals so that sum_e q_e = B
                 pi0, slope0 = prev
                 h0 = slope0 * d - g
                 lam = (h - target) / (h - h0) if h > h0 else 0.0
-                pi = lam * pi0 + (1.0 - lam) * pi
-                return f / d, pi, runs, "breakpoint"
-            # the augmenting path, candidate by candidate
-            v, steps = self.t, []
+                return f / d, lam * pi0 + (1.0 - lam) * pi, runs, "breakpoint"
+            # the augmenting path: per node pair, the candidate the CSR entry came from
+            pairs, v = [], self.t
             while v != self.s:
                 u = int(pred[v])
-                gi = int(np.searchsorted(self.keys, u * self.n + v))
-                grp = self.order[self.starts[gi]:self.ends[gi]]
-                c = grp[np.argmin(cand[grp])]
-                steps.append(int(c))
+                pairs.append(u * n + v)
                 v = u
-            fw = np.array([c for c in steps if c < J], dtype=np.int64)
-            bw = np.array([c - J for c in steps if c >= J], dtype=np.int64)
-            room = min(float(np.min(self.cap[fw] - f[fw], initial=_INF)),
-                       float(np.min(f[bw], initial=_INF)))
-            if not np.isfinite(room):
+            groups = np.searchsorted(self.keys, pairs).tolist()
+            fw, bw = [], []
+            room = _INF
+            for gi in groups:
+                lo = self.bounds[gi]
+                c = self.order_list[lo + int(np.argmin(cand[lo:self.bounds[gi + 1]]))]
+                if c < J:
+                    fw.append(c)
+                    room = min(room, self.cap_list[c] - float(f[c]))
+                else:
+                    bw.append(c - J)
+                    room = min(room, float(f[c - J]))
+            if room == _INF:
                 # the cheapest way to send more is unlimited: t = 0, that path alone
                 x = np.zeros(J)
                 x[fw] = 1.0
                 return x, pi, runs, "unlimited path (t = 0)"
             f[fw] += room
-            f[bw] -= room
+            if bw:
+                f[bw] = np.maximum(f[bw] - room, 0.0)
             d += room
             prev = (pi, slope)
         raise SolverLimitError(f"parametric: more than {limit} augmenting paths; "

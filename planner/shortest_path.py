@@ -20,6 +20,8 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
+import heapq
+
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import dijkstra
@@ -29,7 +31,67 @@ from .errors import MetaGameError
 if TYPE_CHECKING:
     from .costgraph import CostGraph
 
-__all__ = ["ArcIndex", "ShortestPathOracle"]
+__all__ = ["ArcIndex", "ShortestPathOracle", "csr_dijkstra", "SMALL_NNZ"]
+
+#: CSR matrices with at most this many entries use the pure-Python Dijkstra below: scipy's
+#: csgraph call costs ~30 us of input checks, more than the whole search on a small roadmap
+SMALL_NNZ = 400
+
+
+def csr_dijkstra(mat: sp.csr_matrix, source: int, limit: float = np.inf,
+                 lists: tuple[list, list] | None = None, target: int = -1
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Single-source Dijkstra on a CSR matrix (weights ``>= 0``; explicit zeros are arcs).
+
+    Same answer as ``scipy.sparse.csgraph.dijkstra(mat, indices=source,
+    return_predecessors=True, limit=limit)`` (predecessor -9999 where none): heapq on small
+    matrices (at most :data:`SMALL_NNZ` entries), scipy otherwise. ``lists`` may hold the
+    matrix's ``indptr`` and ``indices`` as Python lists (reused across calls). With a
+    ``target`` the search may stop once it is settled: distances of unsettled nodes are then
+    tentative (but ``>=`` the target's).
+
+    References
+    ----------
+    E. W. Dijkstra, "A note on two problems in connexion with graphs", Numer. Math. 1 (1959).
+    """
+    if mat.nnz > SMALL_NNZ:
+        return dijkstra(mat, directed=True, indices=source, return_predecessors=True,
+                        limit=limit)
+    indptr, indices = lists if lists is not None else (mat.indptr.tolist(),
+                                                       mat.indices.tolist())
+    data = mat.data.tolist()
+    n = mat.shape[0]
+    inf = float("inf")
+    dist = [inf] * n
+    pred = [-9999] * n
+    done = [False] * n
+    dist[source] = 0.0
+    heap = [(0.0, source)]
+    pop, push = heapq.heappop, heapq.heappush
+    while heap:
+        d, u = pop(heap)
+        if done[u]:
+            continue
+        if d > limit:
+            break
+        done[u] = True
+        if u == target:
+            break
+        a, b = indptr[u], indptr[u + 1]
+        for v, w in zip(indices[a:b], data[a:b]):
+            nd = d + w
+            if nd < dist[v]:
+                dist[v] = nd
+                pred[v] = u
+                push(heap, (nd, v))
+    out = np.array(dist)
+    if limit < inf:         # like scipy: nothing beyond the limit
+        beyond = out > limit
+        out[beyond] = inf
+        pr = np.array(pred)
+        pr[beyond] = -9999
+        return out, pr
+    return out, np.array(pred)
 
 
 class ArcIndex:
@@ -122,6 +184,8 @@ class ShortestPathOracle:
         n = self.ix.n
         self.mat = sp.csr_matrix((data, self.ix.indices, self.ix.indptr), shape=(n, n))
         self.data = self.mat.data           # shared buffer, patched in place per query
+        self._lists = (self.mat.indptr.tolist(), self.mat.indices.tolist()) \
+            if self.mat.nnz <= SMALL_NNZ else None
 
     def path(self, edges: np.ndarray | None = None, weights: np.ndarray | None = None,
              limit: float = np.inf) -> tuple[float, tuple[int, ...]]:
@@ -170,5 +234,4 @@ class ShortestPathOracle:
         return d, path
 
     def _run(self, limit: float):
-        return dijkstra(self.mat, directed=True, indices=self.ix.source,
-                        return_predecessors=True, limit=limit)
+        return csr_dijkstra(self.mat, self.ix.source, limit, self._lists)

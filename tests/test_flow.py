@@ -161,3 +161,10 @@ def test_flow_matches_reference_with_parallel_edges():
     ref = reference_game(g, 1)
     for solver in ("flow", "parametric", "double-oracle", "enumerate"):
         check_equilibrium(g, solve_meta_game(g, solver=solver), 1, ref)
+
+
+def test_comb_decomposition_sum_just_above_an_integer():
+    # found by hypothesis: marginals summing to 1 + 1e-10 (LP round-off) once indexed past the end
+    sets, probs = comb_decomposition(np.array([1e-10, 1.0]))
+    assert sets[0] == (1,) and all(len(a) == 1 for a in sets)
+    assert probs[0] == pytest.approx(1.0, abs=1e-9) and probs.sum() == pytest.approx(1.0)
