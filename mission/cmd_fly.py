@@ -64,6 +64,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     f.add_argument("--backend", choices=("pymavlink", "mavsdk"), default="pymavlink",
                    help="mission upload implementation")
     _attack_args(f)
+    f.add_argument("--physical-attack", choices=("gps-glitch",), default=None,
+                   help="make attacks physical on ArduPilot SITL: a GPS glitch "
+                   "(SIM_GPS1_GLTCH_X/Y) while attacked; off by default")
+    f.add_argument("--glitch-offset", default="30,30", metavar="N,E",
+                   help="GPS glitch in metres north,east (default 30,30)")
     f.add_argument("--actuator", default=None, metavar="SPEC",
                    help="countermeasure: relay:N | servo:CH:ON_PWM:OFF_PWM | actuator:N "
                    "(default relay:0, PX4 actuator:1)")
@@ -94,26 +99,12 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 # ------------------------------------------------------------------------------------------ fly
-class _Fanout:
-    """Tell several flight observers the same thing (printer + recorder)."""
-
-    def __init__(self, observers):
-        self._observers = observers
-
-    def __getattr__(self, name):
-        def call(*args):
-            for o in self._observers:
-                fn = getattr(o, name, None)
-                if fn is not None:
-                    fn(*args)
-        return call
-
-
 class PrintObserver:
     """Prints one line per closed stage and per notable event (``fly`` without ``--json``)."""
 
     _SHOW = {"ATTACK", "DETECTED", "STOP", "MISSED", "LINK_LOST", "LINK_RESTORED", "RECONNECTED",
-             "COMMAND_FAILED", "UPLOADED", "MISSION_START", "INTERRUPTED", "INCOMPLETE"}
+             "COMMAND_FAILED", "UPLOADED", "MISSION_START", "INTERRUPTED", "INCOMPLETE",
+             "PHYSICAL_ATTACK"}
 
     def __init__(self, stream: Any = None):
         self.stream = stream or sys.stdout
@@ -202,14 +193,17 @@ def run_fly(args: argparse.Namespace) -> int:
         route = solve(load_roadmap(args.roadmap), solver=args.solver)
         recorder = FlightRecorder(route, rrd=args.rrd, spawn=args.spawn)
         observers.append(recorder)
+    from .flight import Fanout
+
     observer = None if not observers else (
-        observers[0] if len(observers) == 1 else _Fanout(observers))
+        observers[0] if len(observers) == 1 else Fanout(observers))
     try:
         result = fly(route.roadmap if route is not None else args.roadmap, connect=args.connect,
                      seed=args.seed, attacker_seed=args.attacker_seed, speedup=args.speedup,
                      tlog=args.tlog, observer=observer, bake=args.bake, end=args.end,
                      signing_key=args.signing_key, backend=args.backend,
                      attack_edge=args.attack_edge, attack_policy=args.attack_policy,
+                     physical_attack=args.physical_attack, glitch_offset=args.glitch_offset,
                      actuator=args.actuator, autopilot=args.autopilot, solver=args.solver,
                      timeout=args.timeout, route=route)
     except FlightInterrupted as exc:

@@ -30,7 +30,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 __all__ = ["StageDecision", "FlightEvent", "FlightResult", "FlightObserver", "NullObserver",
-           "notify"]
+           "notify", "Fanout"]
 
 
 def _plain(x: Any) -> Any:
@@ -171,6 +171,8 @@ class FlightResult:
     baked, end, autopilot, actuator, connect, backend, upload : how it was flown.
     route, sample, mission : the planner's and the mission's objects (not serialised).
     vehicle_log : the embedded vehicle's actuator and event logs (``Vehicle.logs()``), or None.
+    physical_attack : ``"gps-glitch"`` or None; physical_changes : its parameter writes
+        (:class:`mission.physical_attack.GlitchChange`).
     """
 
     roadmap: str
@@ -206,6 +208,8 @@ class FlightResult:
     sample: Any = None
     mission: Any = None
     vehicle_log: dict | None = None
+    physical_attack: str | None = None
+    physical_changes: tuple = ()
 
     def to_dict(self, *, positions: bool = False, events: bool = True) -> dict:
         """The ``secure-route fly --json`` object.
@@ -244,6 +248,8 @@ class FlightResult:
             "backend": self.backend,
             "upload": _plain(self.upload),
             "message": self.message,
+            "physical_attack": self.physical_attack,
+            "physical_changes": [c.to_dict() for c in self.physical_changes],
         }
         if events:
             out["events"] = [e.to_dict() for e in self.events]
@@ -304,3 +310,18 @@ def notify(observer: Any, method: str, *args: Any) -> str | None:
     except Exception as exc:  # noqa: BLE001 - a recorder's bug must not crash the vehicle's flight
         return f"observer {method} raised {type(exc).__name__}: {' '.join(str(exc).split())}"
     return None
+
+
+class Fanout:
+    """Tell several flight observers the same thing (printer + recorder)."""
+
+    def __init__(self, observers):
+        self._observers = observers
+
+    def __getattr__(self, name):
+        def call(*args):
+            for o in self._observers:
+                fn = getattr(o, name, None)
+                if fn is not None:
+                    fn(*args)
+        return call

@@ -28,9 +28,12 @@ from typing import Any, Callable
 
 import numpy as np
 
-from .attacker import Attacker, attack_distribution, sample_actions
+from planner.errors import MissionError
 
-__all__ = ["AttackDecision", "FlightAttacker"]
+from .attacker import (ATTACK_POLICIES, Attacker, attack_distribution, equilibrium_attacker,
+                       fixed_attacker, sample_actions)
+
+__all__ = ["AttackDecision", "FlightAttacker", "attacker_model"]
 
 
 @dataclass(frozen=True)
@@ -109,6 +112,21 @@ class FlightAttacker:
                                        if ev.kind == "DETECTED" and ev.seq is not None}
         return self
 
+    def bind_reports(self, detected_seqs: Callable[[], set[int]]) -> "FlightAttacker":
+        """Count detections from ``detected_seqs()`` instead (the GCS-side attacker of a
+        ``--connect`` flight: the scheduler's own record); returns self."""
+        self._detected_seqs = detected_seqs
+        return self
+
+    def stage_reports(self, seq: int, vehicle_time: float, countermeasure_on: bool
+                      ) -> list[tuple[str, int]]:
+        """Play the stage starting at item ``seq`` on the GCS side (no attacker on the vehicle):
+        ``[("ATTACK", seq)]`` if attacked, plus ``("DETECTED", seq)`` if the countermeasure is
+        on meanwhile ((D, A): the stopping state of Eq. V_k - lvl1)."""
+        if not self(seq, vehicle_time):
+            return []
+        return [("ATTACK", seq)] + ([("DETECTED", seq)] if countermeasure_on else [])
+
     def detections_before(self, path_index: int) -> int:
         """Detections so far on the ``path_index``-th flown edge (from the bound vehicle)."""
         return len(self._seqs_of_path.get(int(path_index), set()) & self._detected_seqs())
@@ -137,3 +155,40 @@ class FlightAttacker:
         """A copy of the decisions taken so far."""
         with self._lock:
             return list(self.decisions)
+
+
+def attacker_model(route: Any, attack_edge: Any = None, policy: str | None = None,
+                   seed: Any = None) -> Attacker:
+    """The attacker of a sortie: the equilibrium attacker (Eq. MGZS-sol, z_k*), its attack sets
+    with another per-stage ``policy``, or a fixed ``attack_edge`` (u, v) (node ids or their text).
+    ``policy`` None: "always" on a fixed edge (as :func:`mission.sortie.simulate`), else
+    "equilibrium".
+
+    Raises
+    ------
+    MissionError
+        Unknown policy or not a pair; RoadmapError: no such edge.
+    """
+    if policy is None:
+        policy = "always" if attack_edge is not None else "equilibrium"
+    if policy not in ATTACK_POLICIES:
+        raise MissionError(f"--attack-policy {policy!r}: use one of {', '.join(ATTACK_POLICIES)}")
+    if attack_edge is not None:
+        ends = tuple(attack_edge)
+        if len(ends) != 2:
+            raise MissionError(f"--attack-edge {attack_edge!r}: give two node ids, from,to")
+        return fixed_attacker(route, tuple(_node_id(route.roadmap, n) for n in ends), policy, seed=seed)
+    base = equilibrium_attacker(route, seed=seed)
+    if policy == "equilibrium":
+        return base
+    return Attacker(base.attacks, base.probabilities, policy, base.rng, f"equilibrium sets, {policy}")
+
+
+def _node_id(roadmap: Any, text: Any) -> Any:
+    """A node id of ``roadmap`` from itself or its text (``"1"`` names node ``1``)."""
+    if text in roadmap.node_ids:
+        return text
+    for n in roadmap.node_ids:
+        if str(n) == str(text).strip():
+            return n
+    return text  # fixed_attacker names the unknown node

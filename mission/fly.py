@@ -31,10 +31,12 @@ import numpy as np
 
 from planner.errors import LinkError, MissionError
 
-from .attacker import ATTACK_POLICIES, Attacker, equilibrium_attacker, fixed_attacker
-from .flight import FlightEvent, FlightResult, notify
+from .attacker import Attacker
+from .flight import Fanout, FlightEvent, FlightResult, notify
+from .flight_attack import attacker_model
 from .items import (AUTOPILOT_ARDUPILOT, AUTOPILOT_PX4, Actuator, build_mission,
                     default_actuator, parse_actuator)
+from .physical_attack import PHYSICAL_ATTACKS, GpsGlitch, parse_offset
 from .scheduler import Scheduler
 from .stage_plan import bake_decisions, draw_uniforms, expected_field_cost
 
@@ -59,43 +61,6 @@ def actuator_spec(a: Actuator) -> str:
     if a.kind == "servo":
         return f"servo:{a.index}:{a.on:g}:{a.off:g}"
     return f"{a.kind}:{a.index}"
-
-
-def attacker_model(route: Any, attack_edge: Any = None, policy: str | None = None,
-                   seed: Any = None) -> Attacker:
-    """The attacker of a sortie: the equilibrium attacker (Eq. MGZS-sol, z_k*), its attack sets
-    with another per-stage ``policy``, or a fixed ``attack_edge`` (u, v) (node ids or their text).
-    ``policy`` None: "always" on a fixed edge (as :func:`mission.sortie.simulate`), else
-    "equilibrium".
-
-    Raises
-    ------
-    MissionError
-        Unknown policy or not a pair; RoadmapError: no such edge.
-    """
-    if policy is None:
-        policy = "always" if attack_edge is not None else "equilibrium"
-    if policy not in ATTACK_POLICIES:
-        raise MissionError(f"--attack-policy {policy!r}: use one of {', '.join(ATTACK_POLICIES)}")
-    if attack_edge is not None:
-        ends = tuple(attack_edge)
-        if len(ends) != 2:
-            raise MissionError(f"--attack-edge {attack_edge!r}: give two node ids, from,to")
-        return fixed_attacker(route, tuple(_node_id(route.roadmap, n) for n in ends), policy, seed=seed)
-    base = equilibrium_attacker(route, seed=seed)
-    if policy == "equilibrium":
-        return base
-    return Attacker(base.attacks, base.probabilities, policy, base.rng, f"equilibrium sets, {policy}")
-
-
-def _node_id(roadmap: Any, text: Any) -> Any:
-    """A node id of ``roadmap`` from itself or its text (``"1"`` names node ``1``)."""
-    if text in roadmap.node_ids:
-        return text
-    for n in roadmap.node_ids:
-        if str(n) == str(text).strip():
-            return n
-    return text  # fixed_attacker names the unknown node
 
 
 def _flight_timeout(roadmap: Any, edges: Any, speedup: float, altitude: float) -> float:
@@ -128,7 +93,8 @@ def fly(roadmap_or_path: Any, *, connect: str | None = None, seed: int | None = 
         actuator: str | Actuator | None = None, autopilot: str = "ardupilot", solver: str = "auto",
         route: Any = None, timeout: float | None = None, silence: float = 2.0,
         command_timeout: float = 0.3, command_retries: int = 3, release: bool = True,
-        via: Callable[[Any], str] | None = None, vehicle_options: dict | None = None) -> FlightResult:
+        via: Callable[[Any], str] | None = None, vehicle_options: dict | None = None,
+        physical_attack: str | None = None, glitch_offset: Any = (30.0, 30.0)) -> FlightResult:
     """Fly one sortie of the secure mixed route with the live countermeasure scheduler.
 
     Parameters
@@ -147,10 +113,14 @@ def fly(roadmap_or_path: Any, *, connect: str | None = None, seed: int | None = 
     end : "land" | "rtl" | "loiter" at the goal
     signing_key : MAVLink 2 signing key (file or 32 bytes), also given to the embedded vehicle
     backend : "pymavlink" | "mavsdk" for the upload
-    attack_edge, attack_policy : the attacker model (embedded vehicle only,
-        :func:`attacker_model`): a fixed edge (u, v) and/or the per-stage policy "equilibrium" |
-        "always" | "never"; default the meta-game's equilibrium attacker (Eq. MGZS-sol) playing
-        z_k*, "always" on a fixed edge
+    attack_edge, attack_policy : the attacker model (:func:`attacker_model`): a fixed edge
+        (u, v) and/or the per-stage policy "equilibrium" | "always" | "never"; default the
+        meta-game's equilibrium attacker (Eq. MGZS-sol) playing z_k*, "always" on a fixed edge.
+        It plays on the embedded vehicle's attack hook; with ``connect`` it plays on the GCS
+        side (detection = countermeasure on while attacked) when any of these or
+        ``physical_attack`` is given, else there is no attacker (the vehicle's own reports)
+    physical_attack : "gps-glitch": make each attack physical on ArduPilot SITL (off by
+        default, :mod:`mission.physical_attack`); glitch_offset : its (north, east) metres
     actuator : the countermeasure (``relay:0``, ``servo:9:1900:1100``, ``actuator:1``);
         default :func:`mission.items.default_actuator` of the autopilot
     autopilot : personality of the embedded vehicle, "ardupilot" | "px4"
@@ -193,6 +163,12 @@ def fly(roadmap_or_path: Any, *, connect: str | None = None, seed: int | None = 
     if connect is None and autopilot not in _PERSONALITY_ID:
         raise MissionError(f"autopilot {autopilot!r}: use ardupilot or px4")
     act = parse_actuator(actuator)
+    if physical_attack is not None and physical_attack not in PHYSICAL_ATTACKS:
+        raise MissionError(f"--physical-attack {physical_attack!r}: use "
+                           + " or ".join(PHYSICAL_ATTACKS))
+    offset = parse_offset(glitch_offset)
+    gcs_attacker = connect is not None and (physical_attack is not None or attack_edge is not None
+                                            or attack_policy is not None)
     roadmap = roadmap_or_path if isinstance(roadmap_or_path, Roadmap) else load_roadmap(roadmap_or_path)
     if route is None:
         route = solve(roadmap, solver=solver)
@@ -215,7 +191,7 @@ def fly(roadmap_or_path: Any, *, connect: str | None = None, seed: int | None = 
         return build_mission(roadmap, sample, end=end, actuator=a, bake=baked,
                              home_item=ap_id != AUTOPILOT_PX4, autopilot=ap_id)
 
-    vehicle = fa = link = sched = None
+    vehicle = fa = link = sched = glitch = None
     mission = None
     pre_events: list[FlightEvent] = []
     upload_info: dict | None = None
@@ -261,6 +237,13 @@ def fly(roadmap_or_path: Any, *, connect: str | None = None, seed: int | None = 
         link.wait_ready(30.0)
         if mission is None:
             mission = build(link.autopilot)
+        if physical_attack is not None:  # before the upload: a refusal leaves the vehicle as it was
+            glitch = GpsGlitch(lambda: sched.link if sched is not None else link, *offset,
+                               latitude=float(mission.home[0]), t0=t0)
+            glitch.probe()
+            early("PHYSICAL_ATTACK", f"gps-glitch via {glitch.names[0]}/{glitch.names[1][-1]}: "
+                  f"{offset[0]:g} m north, {offset[1]:g} m east while attacked")
+            observer = Fanout([o for o in (observer, glitch) if o is not None])
         if backend == "pymavlink":
             notify(observer, "on_plan", route, sample, mission)
             from .transfer import upload
@@ -270,8 +253,15 @@ def fly(roadmap_or_path: Any, *, connect: str | None = None, seed: int | None = 
                        "backend": up.backend, "message": up.message}
         early("UPLOADED", up.message)
         reconnect = _reconnector(url, key) if link.url.kind in ("tcp", "serial") else None
+        hook = None
+        if gcs_attacker:
+            from .flight_attack import FlightAttacker
+
+            fa = FlightAttacker(route, mission, model).bind_reports(
+                lambda: {s for s, f in sched.flags.items() if "detected" in f})
+            hook = lambda d, on: fa.stage_reports(d.seq, d.vehicle_time, on)  # noqa: E731
         sched = Scheduler(link, route, mission, uniforms=uniforms, live=not bake, bake=baked,
-                          observer=observer, t0=t0, command_timeout=command_timeout,
+                          observer=observer, t0=t0, stage_hook=hook, command_timeout=command_timeout,
                           command_retries=command_retries, silence=silence, release=release,
                           reconnect=reconnect, clock_rate=speedup if connect is None else 1.0,
                           vehicle_events=(lambda: vehicle.event_log) if vehicle is not None else None)
@@ -281,6 +271,8 @@ def fly(roadmap_or_path: Any, *, connect: str | None = None, seed: int | None = 
         if out.cm_on:
             sched.switch_off()
     except KeyboardInterrupt:
+        if glitch is not None:
+            glitch.close()
         ack = "no link"
         if sched is not None:
             ack = sched.switch_off(0.5)
@@ -289,7 +281,7 @@ def fly(roadmap_or_path: Any, *, connect: str | None = None, seed: int | None = 
             ack = _off_once(link, mission.actuator)
         result = _result(roadmap, route, sample, mission, sched, model, fa, vehicle, t0, seed,
                          attacker_seed, bake, end, link, connect, backend, upload_info, pre_events,
-                         interrupted=True)
+                         interrupted=True, glitch=glitch)
         _shutdown(link, vehicle)
         flown = sum(1 for s in result.stages if not s.missed)
         raise FlightInterrupted(f"interrupted: countermeasure off ({ack}), {flown} of "
@@ -297,6 +289,8 @@ def fly(roadmap_or_path: Any, *, connect: str | None = None, seed: int | None = 
                                 f"{'embedded vehicle stopped' if vehicle is not None else 'vehicle left flying'}",
                                 result) from None
     except BaseException:
+        if glitch is not None:  # never leave a GPS glitch behind
+            glitch.close()
         if sched is not None:  # best effort: never leave the countermeasure on
             try:
                 sched.switch_off(0.5)
@@ -304,8 +298,11 @@ def fly(roadmap_or_path: Any, *, connect: str | None = None, seed: int | None = 
                 pass
         _shutdown(link, vehicle)
         raise
+    if glitch is not None:
+        glitch.close()
     result = _result(roadmap, route, sample, mission, sched, model, fa, vehicle, t0, seed,
-                     attacker_seed, bake, end, link, connect, backend, upload_info, pre_events)
+                     attacker_seed, bake, end, link, connect, backend, upload_info, pre_events,
+                     glitch=glitch)
     _shutdown(link, vehicle)
     if rrd is not None:
         _record(result, rrd)
@@ -340,9 +337,8 @@ def _open(url: str, key: Any, tlog: Any, *, poke: bool, timeout: float = 10.0) -
 
 def _reconnector(url: str, key: Any) -> Callable[[], Any]:
     """Reopen a stream link (TCP, serial) that closed; the .tlog is not continued."""
-    def reconnect() -> Any:
-        from .link import open_link
-        return open_link(url, signing_key=key, heartbeat_timeout=1.0)
+    def reconnect() -> Any:   # ask for a heartbeat at once instead of waiting for the next one
+        return _open(url, key, None, poke=True, timeout=1.0)
     return reconnect
 
 
@@ -378,7 +374,7 @@ def _record(result: FlightResult, rrd: Any) -> None:
 def _result(roadmap: Any, route: Any, sample: Any, mission: Any, sched: Any, model: Attacker,
             fa: Any, vehicle: Any, t0: float, seed: Any, attacker_seed: Any, bake: bool, end: str,
             link: Any, connect: Any, backend: str, upload_info: Any, pre_events: list,
-            interrupted: bool = False) -> FlightResult:
+            interrupted: bool = False, glitch: Any = None) -> FlightResult:
     out = sched.outcome() if sched is not None else None
     stages = out.stages if out is not None else ()
     edge_costs = [0.0] * len(sample.edges)
@@ -404,4 +400,6 @@ def _result(roadmap: Any, route: Any, sample: Any, mission: Any, sched: Any, mod
         actuator=actuator_spec(mission.actuator) if mission is not None else "",
         connect=connect, backend=backend, upload=upload_info,
         message=message if not interrupted else "interrupted", route=route, sample=sample,
-        mission=mission, vehicle_log=vehicle.logs() if vehicle is not None else None)
+        mission=mission, vehicle_log=vehicle.logs() if vehicle is not None else None,
+        physical_attack="gps-glitch" if glitch is not None else None,
+        physical_changes=tuple(glitch.changes) if glitch is not None else ())

@@ -78,6 +78,9 @@ class Scheduler(StageBook):
     clock_rate : vehicle seconds per wall second, until measured (the embedded speed-up)
     vehicle_events : callable returning the embedded vehicle's event log, to fill in attacks and
         detections of missed stages after the flight
+    stage_hook : ``hook(decision, countermeasure_on) -> [(kind, seq), ...]`` called once a live
+        stage has been commanded; its ATTACK / DETECTED reports count as the vehicle's (the
+        GCS-side attacker of :meth:`mission.flight_attack.FlightAttacker.stage_reports`)
     """
 
     def __init__(self, link: Any, route: Any, mission: Any, *, rng: Any = None,
@@ -85,8 +88,10 @@ class Scheduler(StageBook):
                  observer: Any = None, t0: float | None = None, command_timeout: float = 0.3,
                  command_retries: int = 3, silence: float = 2.0, release: bool = True,
                  reconnect: Callable[[], Any] | None = None, clock_rate: float = 1.0,
-                 vehicle_events: Callable[[], list] | None = None):
+                 vehicle_events: Callable[[], list] | None = None,
+                 stage_hook: Callable[[Any, bool], list] | None = None):
         self.route, self.mission, self.rm = route, mission, route.roadmap
+        self.stage_hook = stage_hook
         self.live, self.bake, self.observer = bool(live), bake, observer
         self.t0 = time.monotonic() if t0 is None else float(t0)
         self.command_timeout, self.command_retries = float(command_timeout), int(command_retries)
@@ -246,8 +251,9 @@ class Scheduler(StageBook):
         self.release_at = None
         if idx is None or self._latest_mc != self.seq_of[idx] or not self.cm_on:
             return
-        text, ack, _, _ = self._command(False, self.seq_of[idx])
-        self.cm_on = False
+        text, ack, sends, _ = self._command(False, self.seq_of[idx])
+        if sends:  # nothing sent (the link closed): the countermeasure is still on
+            self.cm_on = False
         self.decisions[idx] = replace(self.decisions[idx], release=text, release_ack=ack)
 
     def feed(self, m: Any) -> None:

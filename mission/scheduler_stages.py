@@ -198,6 +198,10 @@ class StageBook(ProgressRules, _Base):
         else:
             self.cm_on = dec.defend
         self._apply_flags(idx)
+        hook = getattr(self, "stage_hook", None)
+        if hook is not None and self.live:
+            for kind, seq in hook(self.decisions[idx], self.cm_on is True):
+                self._on_report(kind, seq)
 
     def _on_stop(self, idx: int) -> None:
         """The edge-game just stopped during the open stage: the countermeasure goes off now."""
@@ -207,7 +211,11 @@ class StageBook(ProgressRules, _Base):
             self.decisions[idx] = replace(self.decisions[idx], release=text, release_ack=ack)
 
     def _close(self, idx: int) -> None:
-        d = self.decisions[idx]
+        d = self.decisions.get(idx)
+        if d is None:             # Ctrl-C while the stage was being decided: nothing to close
+            if self.open_idx == idx:
+                self.open_idx, self.release_at = None, None
+            return
         if d.closed:
             return
         if d.stopped:

@@ -19,8 +19,8 @@ Pieces: :mod:`mission.vehicle_autopilot` (modes, arming, commands, mission store
 :mod:`mission.vehicle_actuators` (relays, servos, actuators),
 :mod:`mission.vehicle_kinematics` (straight ENU legs at ``cruise_speed`` / ``climb_speed``
 m/s of simulated time; simulated time = wall time * ``speedup``),
-:mod:`mission.vehicle_mission` (mission protocol), :mod:`mission.vehicle_commands`
-(command protocol), :mod:`mission.vehicle_telemetry` (streams),
+:mod:`mission.vehicle_mission` / :mod:`~mission.vehicle_commands` / :mod:`~mission.vehicle_params`
+(mission, command, parameter protocols; GPS glitch), :mod:`mission.vehicle_telemetry` (streams),
 :mod:`mission.vehicle_types` (personalities ``ardupilot`` / ``px4``, records).
 
 Why pymavlink and not MAVSDK's server plugins: mavsdk 4.1 has ``MissionRawServer``,
@@ -61,6 +61,7 @@ from mission.vehicle_autopilot import Autopilot, AttackHook
 from mission.vehicle_commands import CommandServer
 from mission.vehicle_kinematics import SpeedLimits
 from mission.vehicle_mission import MissionServer
+from mission.vehicle_params import ParamServer
 from mission.vehicle_telemetry import MISSION_CURRENT, Telemetry
 from mission.vehicle_types import (
     PERSONALITIES, SEV_ERROR, SEV_INFO, ActuatorRecord, Countermeasure, StoredItem, VehicleEvent,
@@ -112,6 +113,8 @@ class Vehicle:
         Our MAVLink ids (default 1, 1).
     position_rate : float
         Minimum GLOBAL_POSITION_INT rate in Hz (scaled up with speedup, at most 50 Hz).
+    legacy_glitch_names : bool
+        ArduPilot GPS glitch parameters named SIM_GPS_GLITCH_* (pre-4.5), not SIM_GPS1_GLTCH_*.
 
     Raises
     ------
@@ -126,7 +129,8 @@ class Vehicle:
                  upload_timeout: float = 8.0, request_resend: float = 1.0,
                  signing_key: bytes | None = None, attack: AttackHook | None = None,
                  countermeasure: Countermeasure | None = None, relay_count: int | None = None,
-                 system_id: int = 1, component_id: int = 1, position_rate: float = 10.0):
+                 system_id: int = 1, component_id: int = 1, position_rate: float = 10.0,
+                 legacy_glitch_names: bool = False):
         if autopilot not in PERSONALITIES:
             raise VehicleError(f"autopilot must be one of {', '.join(PERSONALITIES)}, not {autopilot!r}")
         if not speedup > 0:
@@ -152,6 +156,7 @@ class Vehicle:
         self._mission = MissionServer(self, capacity=capacity or self.personality.capacity,
                                       upload_timeout=upload_timeout, request_resend=request_resend)
         self._commands = CommandServer(self)
+        self.param_server = ParamServer(self, legacy_glitch_names=legacy_glitch_names)
         self._telemetry = Telemetry(self, speedup=self.speedup, position_rate=position_rate)
         self.capacity = self._mission.capacity
         self.errors: list[str] = []
@@ -305,6 +310,8 @@ class Vehicle:
             self._mission.handle(m, peer, now)
         elif t in CommandServer.HANDLED:
             self._commands.handle(m, peer, now)
+        elif t in ParamServer.HANDLED:
+            self.param_server.handle(m, peer, now)
 
     def _update(self, now: float) -> float:
         ap = self.autopilot
@@ -376,6 +383,18 @@ class Vehicle:
         """Every event (ARMED, REACHED, ATTACK, DETECTED, LANDED, ...), in order (a copy)."""
         with self._lock:
             return list(self.autopilot.event_log)
+
+    @property
+    def params(self) -> dict[str, float]:
+        """Parameter values by name, in index order (a copy; :mod:`mission.vehicle_params`)."""
+        with self._lock:
+            return dict(self.param_server.values)
+
+    @property
+    def param_log(self) -> list[tuple[float, str, float]]:
+        """Every parameter change as ``(sim_time, name, value)``, in order (a copy)."""
+        with self._lock:
+            return list(self.param_server.log)
 
     def state(self) -> VehicleState:
         """A snapshot of mode, arming, position, mission progress and outputs."""

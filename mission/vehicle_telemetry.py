@@ -6,6 +6,7 @@ HEARTBEAT, SYS_STATUS, MISSION_CURRENT, EXTENDED_SYS_STATE at 1 Hz; GLOBAL_POSIT
 HOME_POSITION, RELAY_STATUS (376), SERVO_OUTPUT_RAW, ACTUATOR_OUTPUT_STATUS and
 AUTOPILOT_VERSION only when asked for (``MAV_CMD_SET_MESSAGE_INTERVAL`` /
 ``MAV_CMD_REQUEST_MESSAGE``). ``time_boot_ms`` fields carry *simulated* milliseconds.
+GLOBAL_POSITION_INT reports the GPS-glitched fix (:mod:`mission.vehicle_params`).
 
 References
 ----------
@@ -121,7 +122,7 @@ class Telemetry:
                                    0, 0, 0, 0, 0, 0)
 
     def global_position_int(self) -> None:
-        lat, lon, alt, rel = self.ap.position()
+        lat, lon, alt, rel = self.v.param_server.reported(*self.ap.position())  # GPS glitch
         ve, vn, vu = self.ap.kin.velocity
         hdg = int(round(self.ap.kin.heading * 100)) % 36000
         self.v.mav.global_position_int_send(self._boot_ms, int(round(lat * 1e7)),

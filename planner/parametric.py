@@ -37,12 +37,13 @@ import time
 
 import numpy as np
 import scipy.sparse as sp
+from scipy.sparse.csgraph import dijkstra
 
 from .costgraph import CostGraph
 from .errors import MetaGameError, SolverLimitError
 from .flow import finish_flow
 from .meta_result import MetaGameResult, budget_semantics, require_nonnegative_attacked
-from .shortest_path import csr_dijkstra
+from .shortest_path import SMALL_NNZ, small_dijkstra
 
 __all__ = ["parametric_meta_game"]
 
@@ -155,11 +156,13 @@ class _Network:
         indptr = np.zeros(n + 1, dtype=np.int32)
         indptr[1:] = np.cumsum(np.bincount(rows, minlength=n))
         self.n = n
-        self.mat = sp.csr_matrix((np.zeros(self.keys.size), (self.keys - rows * n)
-                                  .astype(np.int32), indptr), shape=(n, n))
+        self.data = np.zeros(self.keys.size)
+        cols = (self.keys - rows * n).astype(np.int32)
+        self.small = self.keys.size <= SMALL_NNZ
+        self.lists = (indptr.tolist(), cols.tolist())
+        self.mat = None if self.small else sp.csr_matrix((self.data, cols, indptr), shape=(n, n))
         self.cap_eps = 1e-12 * max(1.0, float(np.max(cap1[np.isfinite(cap1)], initial=1.0)))
         self.cap_list = self.cap.tolist()
-        self.lists = (self.mat.indptr.tolist(), self.mat.indices.tolist())
         self.order_list = order.tolist()
 
     def solve(self, B: int, limit: int) -> tuple[np.ndarray, np.ndarray, int, str]:
@@ -177,9 +180,14 @@ class _Network:
             room_all[J:] = f
             rc = self.ccost + pi[self.cu] - pi[self.cv]
             cand = np.where(room_all[order] > eps, np.maximum(rc, 0.0), _INF)
-            self.mat.data[:] = np.minimum.reduceat(cand, self.starts)
+            data = np.minimum.reduceat(cand, self.starts)
             # stop at t: the potential update below caps every distance at dist(t)
-            dist, pred = csr_dijkstra(self.mat, self.s, lists=self.lists, target=self.t)
+            if self.small:
+                dist, pred = small_dijkstra(data.tolist(), *self.lists, self.s, target=self.t)
+            else:
+                self.mat.data[:] = data
+                dist, pred = dijkstra(self.mat, directed=True, indices=self.s,
+                                      return_predecessors=True)
             dt = float(dist[self.t])
             if dt == _INF:
                 raise MetaGameError("parametric: the goal is not reachable in the residual "

@@ -21,6 +21,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 import heapq
+from functools import cached_property
 
 import numpy as np
 import scipy.sparse as sp
@@ -31,24 +32,20 @@ from .errors import MetaGameError
 if TYPE_CHECKING:
     from .costgraph import CostGraph
 
-__all__ = ["ArcIndex", "ShortestPathOracle", "csr_dijkstra", "SMALL_NNZ"]
+__all__ = ["ArcIndex", "ShortestPathOracle", "csr_dijkstra", "small_dijkstra", "SMALL_NNZ"]
 
 #: CSR matrices with at most this many entries use the pure-Python Dijkstra below: scipy's
 #: csgraph call costs ~30 us of input checks, more than the whole search on a small roadmap
 SMALL_NNZ = 400
 
 
-def csr_dijkstra(mat: sp.csr_matrix, source: int, limit: float = np.inf,
-                 lists: tuple[list, list] | None = None, target: int = -1
+def csr_dijkstra(mat: sp.csr_matrix, source: int, limit: float = np.inf, target: int = -1
                  ) -> tuple[np.ndarray, np.ndarray]:
     """Single-source Dijkstra on a CSR matrix (weights ``>= 0``; explicit zeros are arcs).
 
     Same answer as ``scipy.sparse.csgraph.dijkstra(mat, indices=source,
-    return_predecessors=True, limit=limit)`` (predecessor -9999 where none): heapq on small
-    matrices (at most :data:`SMALL_NNZ` entries), scipy otherwise. ``lists`` may hold the
-    matrix's ``indptr`` and ``indices`` as Python lists (reused across calls). With a
-    ``target`` the search may stop once it is settled: distances of unsettled nodes are then
-    tentative (but ``>=`` the target's).
+    return_predecessors=True, limit=limit)`` (predecessor -9999 where none): :func:`small_dijkstra`
+    on matrices with at most :data:`SMALL_NNZ` entries, scipy otherwise.
 
     References
     ----------
@@ -57,10 +54,22 @@ def csr_dijkstra(mat: sp.csr_matrix, source: int, limit: float = np.inf,
     if mat.nnz > SMALL_NNZ:
         return dijkstra(mat, directed=True, indices=source, return_predecessors=True,
                         limit=limit)
-    indptr, indices = lists if lists is not None else (mat.indptr.tolist(),
-                                                       mat.indices.tolist())
-    data = mat.data.tolist()
-    n = mat.shape[0]
+    return small_dijkstra(mat.data.tolist(), mat.indptr.tolist(), mat.indices.tolist(), source,
+                          limit, target)
+
+
+def small_dijkstra(data: list, indptr: list, indices: list, source: int,
+                   limit: float = np.inf, target: int = -1) -> tuple[np.ndarray, np.ndarray]:
+    """Dijkstra (heapq) on CSR arrays given as Python lists; ``(dist, pred)`` like scipy's.
+
+    With a ``target`` the search may stop once it is settled: distances of unsettled nodes are
+    then tentative (but ``>=`` the target's).
+
+    References
+    ----------
+    E. W. Dijkstra, "A note on two problems in connexion with graphs", Numer. Math. 1 (1959).
+    """
+    n = len(indptr) - 1
     inf = float("inf")
     dist = [inf] * n
     pred = [-9999] * n
@@ -134,6 +143,8 @@ class ArcIndex:
         self.group_of_sorted = np.cumsum(first) - 1           # group of each sorted arc
         self.arc_edge = g.arc_edge[self.arcs]
         self.multi = np.flatnonzero(np.diff(np.append(self.starts, skey.size)) > 1)
+        self.is_multi = np.zeros(self.starts.size, dtype=bool)
+        self.is_multi[self.multi] = True
         rows = self.keys // n
         self.indptr = np.zeros(n + 1, dtype=np.int32)
         self.indptr[1:] = np.cumsum(np.bincount(rows, minlength=n))
@@ -180,12 +191,21 @@ class ShortestPathOracle:
         self.g = graph
         self.ix = graph.arc_index if arcs is None else ArcIndex(graph, arcs, compress=True)
         self.base = np.asarray(base, dtype=np.float64)
-        data, self.best = self.ix.group_min(self.base)
+        self.data, self.best = self.ix.group_min(self.base)   # patched in place per query
+        # small graphs: Python lists for small_dijkstra, no scipy matrix unless asked for
+        self._lists = (self.ix.indptr.tolist(), self.ix.indices.tolist()) \
+            if self.data.size <= SMALL_NNZ else None
+        if self._lists is None:
+            _ = self.mat
+
+    @cached_property
+    def mat(self) -> sp.csr_matrix:
+        """The CSR matrix (sharing :attr:`data`, so in-place patches show)."""
         n = self.ix.n
-        self.mat = sp.csr_matrix((data, self.ix.indices, self.ix.indptr), shape=(n, n))
-        self.data = self.mat.data           # shared buffer, patched in place per query
-        self._lists = (self.mat.indptr.tolist(), self.mat.indices.tolist()) \
-            if self.mat.nnz <= SMALL_NNZ else None
+        m = sp.csr_matrix((self.data, self.ix.indices, self.ix.indptr), shape=(n, n), copy=False)
+        if not np.shares_memory(m.data, self.data):
+            self.data = m.data
+        return m
 
     def path(self, edges: np.ndarray | None = None, weights: np.ndarray | None = None,
              limit: float = np.inf) -> tuple[float, tuple[int, ...]]:
@@ -204,7 +224,13 @@ class ShortestPathOracle:
             groups = np.unique(ix.edge_groups[:, edges].ravel())
             groups = groups[groups >= 0]
             saved = (groups, self.data[groups].copy(), self.best[groups].copy())
-            for gi in groups.tolist():
+            multi = ix.is_multi[groups]
+            if not multi.all():             # one arc per (tail, head): the edge's own weight
+                single = groups[~multi]
+                e1 = ix.arc_edge[ix.starts[single]]
+                self.data[single] = [w.get(e, self.base[e]) for e in e1.tolist()]
+                self.best[single] = e1
+            for gi in groups[multi].tolist():
                 a0 = ix.starts[gi]
                 a1 = ix.starts[gi + 1] if gi + 1 < ix.starts.size else ix.arcs.size
                 cand = [(w.get(int(e), float(self.base[e])), int(e)) for e in ix.arc_edge[a0:a1]]
@@ -234,4 +260,7 @@ class ShortestPathOracle:
         return d, path
 
     def _run(self, limit: float):
-        return csr_dijkstra(self.mat, self.ix.source, limit, self._lists)
+        if self._lists is not None:
+            return small_dijkstra(self.data.tolist(), *self._lists, self.ix.source, limit)
+        return dijkstra(self.mat, directed=True, indices=self.ix.source,
+                        return_predecessors=True, limit=limit)
