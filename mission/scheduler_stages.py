@@ -193,7 +193,7 @@ class StageBook(ProgressRules, _Base):
             text, ack, sends, secs = self._command(dec.defend, dec.seq)
             self.decisions[idx] = replace(self.decisions[idx], command=text, ack=ack,
                                           attempts=sends, ack_seconds=secs)
-            if ack != "SUPERSEDED":
+            if ack != "SUPERSEDED" and sends:     # not sent (link closed): state unchanged
                 self.cm_on = dec.defend
         else:
             self.cm_on = dec.defend
@@ -206,8 +206,9 @@ class StageBook(ProgressRules, _Base):
     def _on_stop(self, idx: int) -> None:
         """The edge-game just stopped during the open stage: the countermeasure goes off now."""
         if self.live and self.cm_on is not False and idx == self.open_idx:
-            text, ack, _, _ = self._command(False)
-            self.cm_on = False
+            text, ack, sends, _ = self._command(False)
+            if sends:
+                self.cm_on = False
             self.decisions[idx] = replace(self.decisions[idx], release=text, release_ack=ack)
 
     def _close(self, idx: int) -> None:

@@ -56,7 +56,7 @@ from typing import Any, Callable
 
 from pymavlink import mavutil
 
-from mission.vehicle_address import DEFAULT_LISTEN, parse_listen
+from mission.vehicle_address import DEFAULT_LISTEN, drop_closed_client, parse_listen
 from mission.vehicle_autopilot import Autopilot, AttackHook
 from mission.vehicle_commands import CommandServer
 from mission.vehicle_kinematics import SpeedLimits
@@ -276,7 +276,7 @@ class Vehicle:
                 raise
             with self._lock:
                 now = time.monotonic()
-                if readable:
+                if readable and not drop_closed_client(conn):
                     self._drain(now)
                 next_due = self._update(now)
 

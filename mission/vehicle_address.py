@@ -7,10 +7,12 @@ MAVProxy listens for PX4) and 14540 (MAVSDK's API port), so it can run next to t
 from __future__ import annotations
 
 import ipaddress
+import socket
+from typing import Any
 
 from planner.errors import VehicleError
 
-__all__ = ["DEFAULT_LISTEN", "LISTEN_HELP", "parse_listen"]
+__all__ = ["DEFAULT_LISTEN", "LISTEN_HELP", "parse_listen", "drop_closed_client"]
 
 DEFAULT_LISTEN = "udpin:127.0.0.1:14560"
 LISTEN_HELP = "use udpin:127.0.0.1:PORT, tcpin:127.0.0.1:PORT, udp://:PORT or tcpin://127.0.0.1:PORT"
@@ -58,3 +60,27 @@ def parse_listen(url: str) -> tuple[str, str, int]:
         raise VehicleError(f"listen URL {url!r}: host {host!r} is not a loopback IPv4 address "
                            "(the simulated vehicle binds 127.0.0.0/8 only)")
     return kind, host, int(port_text)
+
+
+def drop_closed_client(conn: Any) -> bool:
+    """A ``tcpin`` connection whose client hung up goes back to listening; True if it did.
+
+    pymavlink's ``mavtcpin`` takes an orderly EOF for "no data yet" and keeps the dead socket
+    (it re-listens only after a send or receive *fails*), so a GCS that reconnects would not be
+    accepted while the vehicle sends nothing: peek, and on EOF close it and listen again.
+    """
+    port = getattr(conn, "port", None)
+    listen = getattr(conn, "listen", None)
+    if port is None or listen is None:
+        return False
+    try:
+        if port.recv(1, socket.MSG_PEEK) != b"":
+            return False
+    except (BlockingIOError, InterruptedError):
+        return False
+    except OSError:
+        pass                                   # reset by the peer: drop it as well
+    port.close()
+    conn.port = None
+    conn.fd = listen.fileno()
+    return True

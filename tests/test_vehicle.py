@@ -696,3 +696,31 @@ def test_cli_main_refuses_non_loopback(capsys):
     assert main(["--listen", "udpin:10.1.2.3:5"]) == 2
     err = capsys.readouterr().err
     assert "loopback" in err and len(err.strip().splitlines()) == 1
+
+
+def test_tcp_client_that_hung_up_is_dropped():
+    import socket
+
+    from mission.vehicle_address import drop_closed_client
+
+    class Conn:
+        pass
+
+    listen = socket.socket()
+    listen.bind(("127.0.0.1", 0))
+    a, b = socket.socketpair()
+    try:
+        a.setblocking(False)
+        c = Conn()
+        c.port, c.listen, c.fd = a, listen, a.fileno()
+        assert not drop_closed_client(c) and c.port is a        # open, no data: kept
+        b.sendall(b"x")
+        assert not drop_closed_client(c) and c.port is a        # data waiting: kept
+        a.recv(1)
+        b.close()
+        assert drop_closed_client(c)                             # EOF: back to listening
+        assert c.port is None and c.fd == listen.fileno()
+        assert not drop_closed_client(c)
+    finally:
+        listen.close()
+        b.close()

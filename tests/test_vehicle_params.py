@@ -241,3 +241,4 @@ def test_reported_position_stays_in_mavlink_range(lat, lon, alt, x, y, z):
     gx = float(np.float32(x))
     if abs(lat + gx) < 90:
         assert math.isclose(rlat, lat + gx, rel_tol=0, abs_tol=1e-9 * max(1.0, abs(gx)))
+
