@@ -294,34 +294,34 @@ def make_result(graph: CostGraph, *, solver: str, value: float, path_edges: Sequ
                 status: int, message: str, seconds: float, drop: float = 1e-12
                 ) -> MetaGameResult:
     """Assemble a :class:`MetaGameResult` (normalizes and orders both mixes)."""
-    pp = np.clip(np.asarray(path_probs, dtype=float), 0.0, None)
-    keep = [i for i in range(len(pp)) if pp[i] > drop]
-    if not keep:
-        raise MetaGameError(f"{solver}: empty defender mix")
     merged: dict[tuple[int, ...], float] = {}
-    for i in keep:
-        k = tuple(int(e) for e in path_edges[i])
-        merged[k] = merged.get(k, 0.0) + float(pp[i])
+    for pe, p in zip(path_edges, np.asarray(path_probs, dtype=float).tolist()):
+        if p > drop:
+            k = tuple(int(e) for e in pe)
+            merged[k] = merged.get(k, 0.0) + p
+    if not merged:
+        raise MetaGameError(f"{solver}: empty defender mix")
     pkeys = sorted(merged, key=lambda k: (-merged[k], k))
     pprob = np.array([merged[k] for k in pkeys])
     pprob /= pprob.sum()
-    ap = np.clip(np.asarray(attack_probs, dtype=float), 0.0, None)
     amerged: dict[tuple[int, ...], float] = {}
-    for a, p in zip(attacks, ap):
+    for a, p in zip(attacks, np.asarray(attack_probs, dtype=float).tolist()):
         if p > drop:
             k = tuple(sorted(int(e) for e in a))
-            amerged[k] = amerged.get(k, 0.0) + float(p)
+            amerged[k] = amerged.get(k, 0.0) + p
     akeys = sorted(amerged, key=lambda k: (-amerged[k], k))
     aprob = np.array([amerged[k] for k in akeys])
     if aprob.size:
         aprob /= aprob.sum()
     E = graph.n_edges
     usage = np.zeros(E)
-    for k, p in zip(pkeys, pprob):
-        usage[list(k)] += p
+    if pkeys:
+        np.add.at(usage, np.concatenate([np.asarray(k, dtype=np.int64) for k in pkeys]),
+                  np.repeat(pprob, [len(k) for k in pkeys]))
     marg = np.zeros(E)
-    for k, p in zip(akeys, aprob):
-        marg[list(k)] += p
+    if akeys:
+        np.add.at(marg, np.concatenate([np.asarray(k, dtype=np.int64) for k in akeys]),
+                  np.repeat(aprob, [len(k) for k in akeys]))
     np.minimum(marg, 1.0, out=marg)
     for arr in (pprob, aprob, usage, marg):
         arr.setflags(write=False)

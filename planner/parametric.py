@@ -123,11 +123,15 @@ class _Network:
 
     def __init__(self, g: CostGraph, arcs: np.ndarray) -> None:
         at, ah, ae = g.arc_tail[arcs], g.arc_head[arcs], g.arc_edge[arcs]
-        self.nodes = np.unique(np.concatenate([at, ah, [g.source, g.target]]))
+        if arcs.size <= SMALL_NNZ:            # small: keep the graph's own node numbers
+            self.nodes = np.arange(g.n_nodes)
+            ti, hi, self.s, self.t = at, ah, g.source, g.target
+        else:                                  # renumber to the nodes the arcs touch
+            self.nodes = np.unique(np.concatenate([at, ah, [g.source, g.target]]))
+            ti, hi = np.searchsorted(self.nodes, at), np.searchsorted(self.nodes, ah)
+            self.s = int(np.searchsorted(self.nodes, g.source))
+            self.t = int(np.searchsorted(self.nodes, g.target))
         n = self.nodes.size
-        ti, hi = np.searchsorted(self.nodes, at), np.searchsorted(self.nodes, ah)
-        self.s = int(np.searchsorted(self.nodes, g.source))
-        self.t = int(np.searchsorted(self.nodes, g.target))
         m, delta = g.nominal[ae], g.delta[ae]
         pos = delta > 0
         self.kappa = float(delta[pos].max()) if pos.any() else 1.0
@@ -211,9 +215,14 @@ class _Network:
             groups = np.searchsorted(self.keys, pairs).tolist()
             fw, bw = [], []
             room = _INF
+            item = cand.item
             for gi in groups:
-                lo = self.bounds[gi]
-                c = self.order_list[lo + int(np.argmin(cand[lo:self.bounds[gi + 1]]))]
+                lo, best = self.bounds[gi], self.bounds[gi]
+                bv = item(lo)
+                for k in range(lo + 1, self.bounds[gi + 1]):
+                    if item(k) < bv:
+                        best, bv = k, item(k)
+                c = self.order_list[best]
                 if c < J:
                     fw.append(c)
                     room = min(room, self.cap_list[c] - float(f[c]))
