@@ -286,12 +286,13 @@ class CostGraph:
 
     def candidate_arcs(self, bound: float) -> np.ndarray:
         """:meth:`ellipse_arcs` on large graphs; on small ones (where the two extra Dijkstras
-        cost more than they save) every arc that can lie on a simple s-t path at all."""
+        cost more than they save) every arc reachable from s that neither enters s nor leaves t
+        (arcs into dead ends may stay: no s-t flow uses them)."""
         if self.arc_tail.size > _SMALL_ARCS:
             return self.ellipse_arcs(bound)
         at, ah = self.arc_tail, self.arc_head
-        ok = self.reachable_from_source[at] & self.reaches_target[ah]
-        ok &= (ah != self.source) & (at != self.target) & (at != ah)
+        ok = self.reachable_from_source[at] & (ah != self.source) & (at != self.target)
+        ok &= at != ah
         return np.flatnonzero(ok)
 
     def node_path(self, edges: Sequence[int]) -> tuple[int, ...]:

@@ -86,9 +86,7 @@ def parametric_meta_game(graph: CostGraph, *, budget: int = 1, tol: float = 1e-9
     from .heuristic import heuristic_bound
 
     t0 = time.perf_counter()
-    require_nonnegative_attacked(graph, "parametric")
-    if np.any(graph.nominal < 0):
-        raise MetaGameError("parametric: a nominal cost m_e is negative; use solver='enumerate'")
+    require_nonnegative_attacked(graph, "parametric")     # (CostGraph already has m_e >= 0)
     B, att = budget_semantics(graph, budget)
     if att is not None:
         raise MetaGameError("parametric: some edge has w_e < m_e (the exact-B game); "
@@ -118,8 +116,11 @@ class _Network:
     """The flow network on the pruned arcs: per arc a cost-``m`` arc (capacity ``kappa /
     delta``, unlimited if ``delta = 0``) and, if ``delta > 0``, an unlimited cost-``w`` arc.
 
-    The residual graph's candidates (arc ``j`` forward, or backward as ``J + j``) are kept
-    sorted by node pair, so each run fills the fixed CSR pattern with one ``reduceat``."""
+    The residual graph's candidates (arc ``j`` forward, or backward as ``J + j`` with cost
+    ``-c_j``) are grouped by node pair: one CSR entry per pair, holding the cheapest *available*
+    candidate's true cost. That minimum does not depend on the potentials (a pair's candidates
+    share them), so it is kept up to date only where an augmentation changed residual
+    capacities, and each run's reduced costs are one vector expression over the pairs."""
 
     def __init__(self, g: CostGraph, arcs: np.ndarray) -> None:
         at, ah, ae = g.arc_tail[arcs], g.arc_head[arcs], g.arc_edge[arcs]
@@ -144,47 +145,66 @@ class _Network:
         self.cost = np.concatenate([m, m[k] + delta[k]])
         self.cap = np.concatenate([cap1, np.full(k.size, _INF)])
         self.J = J = self.tail.size
-        cu = np.concatenate([self.tail, self.head])
-        cv = np.concatenate([self.head, self.tail])
-        key = cu * n + cv
-        self.order = order = np.argsort(key, kind="stable")     # sorted position -> candidate
+        key = np.concatenate([self.tail * n + self.head, self.head * n + self.tail])
+        order = np.argsort(key, kind="stable")                  # sorted position -> candidate
         skey = key[order]
-        self.cu, self.cv = cu[order], cv[order]
-        self.ccost = np.concatenate([self.cost, -self.cost])[order]
         first = np.ones(skey.size, dtype=bool)
         first[1:] = skey[1:] != skey[:-1]
-        self.starts = np.flatnonzero(first)
-        self.bounds = np.append(self.starts, skey.size).tolist()
-        self.keys = skey[self.starts]
-        rows = self.keys // n
+        starts = np.flatnonzero(first)
+        self.keys = skey[starts]
+        self.rows = self.keys // n
+        self.cols = self.keys - self.rows * n
         indptr = np.zeros(n + 1, dtype=np.int32)
-        indptr[1:] = np.cumsum(np.bincount(rows, minlength=n))
+        indptr[1:] = np.cumsum(np.bincount(self.rows, minlength=n))
         self.n = n
-        self.data = np.zeros(self.keys.size)
-        cols = (self.keys - rows * n).astype(np.int32)
-        self.small = self.keys.size <= SMALL_NNZ
-        self.lists = (indptr.tolist(), cols.tolist())
-        self.mat = None if self.small else sp.csr_matrix((self.data, cols, indptr), shape=(n, n))
-        self.cap_eps = 1e-12 * max(1.0, float(np.max(cap1[np.isfinite(cap1)], initial=1.0)))
-        self.cap_list = self.cap.tolist()
+        # per pair: cheapest available candidate (at first: forward ones; backward need flow)
+        init = np.concatenate([self.cost, np.full(J, _INF)])[order]
+        grp = np.cumsum(first) - 1
+        self.gcost = np.minimum.reduceat(init, starts)
+        hit = np.flatnonzero(init == self.gcost[grp])           # first minimum per pair
+        hit = hit[np.r_[True, grp[hit][1:] != grp[hit][:-1]]]
+        self.gbest = np.full(starts.size, -1, dtype=np.int64)
+        self.gbest[grp[hit]] = order[hit]
+        self.gbest = self.gbest.tolist()
+        group_of = np.empty(2 * J, dtype=np.int64)
+        group_of[order] = grp
+        self.group_of = group_of.tolist()
         self.order_list = order.tolist()
+        self.bounds = np.append(starts, skey.size).tolist()
+        self.small = self.keys.size <= SMALL_NNZ
+        self.lists = (indptr.tolist(), self.cols.astype(np.int32).tolist())
+        self.mat = None if self.small else sp.csr_matrix(
+            (np.zeros(self.keys.size), self.cols.astype(np.int32), indptr), shape=(n, n))
+        self.cap_eps = 1e-12 * max(1.0, float(np.max(cap1[np.isfinite(cap1)], initial=1.0)))
+        self.cost_list = self.cost.tolist()
+        self.cap_list = self.cap.tolist()
+
+    def _regroup(self, groups: set, f: list, gcost: np.ndarray, gbest: list) -> None:
+        """Recompute the cheapest available candidate of these pairs after an augmentation."""
+        J, eps, cost, cap = self.J, self.cap_eps, self.cost_list, self.cap_list
+        ol, bounds = self.order_list, self.bounds
+        for gi in groups:
+            best, bc = -1, _INF
+            for c in ol[bounds[gi]:bounds[gi + 1]]:
+                if c < J:
+                    if cap[c] - f[c] > eps and cost[c] < bc:
+                        best, bc = c, cost[c]
+                elif f[c - J] > eps and -cost[c - J] < bc:
+                    best, bc = c, -cost[c - J]
+            gcost[gi] = bc
+            gbest[gi] = best
 
     def solve(self, B: int, limit: int) -> tuple[np.ndarray, np.ndarray, int, str]:
         """SSP until the breakpoint where ``l d - G(d) >= B kappa``; returns the flow per arc
         scaled to one unit, the optimal potentials, the number of runs and how it ended."""
-        J, target, eps = self.J, B * self.kappa, self.cap_eps
-        cap, cost, order, n = self.cap, self.cost, self.order, self.n
-        f = np.zeros(J)
-        room_all = np.empty(2 * J)
+        J, target, n = self.J, B * self.kappa, self.n
+        gcost, gbest = self.gcost.copy(), list(self.gbest)
+        f = [0.0] * J
         pi = np.zeros(n)
         prev = None              # (pi, slope) of the last segment
-        d = 0.0
+        d = g = 0.0
         for runs in range(1, limit + 1):
-            room_all[:J] = cap - f
-            room_all[J:] = f
-            rc = self.ccost + pi[self.cu] - pi[self.cv]
-            cand = np.where(room_all[order] > eps, np.maximum(rc, 0.0), _INF)
-            data = np.minimum.reduceat(cand, self.starts)
+            data = np.maximum(gcost + pi[self.rows] - pi[self.cols], 0.0)
             # stop at t: the potential update below caps every distance at dist(t)
             if self.small:
                 dist, pred = small_dijkstra(data.tolist(), *self.lists, self.s, target=self.t)
@@ -198,45 +218,34 @@ class _Network:
                                     "network")
             pi = pi + np.minimum(dist, dt)
             slope = float(pi[self.t] - pi[self.s])
-            g = float(cost @ f)
             h = slope * d - g
             if d > 0 and h >= target:
                 # breakpoint: combine the two optimal duals so that sum_e q_e = B
                 pi0, slope0 = prev
                 h0 = slope0 * d - g
                 lam = (h - target) / (h - h0) if h > h0 else 0.0
-                return f / d, lam * pi0 + (1.0 - lam) * pi, runs, "breakpoint"
-            # the augmenting path: per node pair, the candidate the CSR entry came from
+                return np.array(f) / d, lam * pi0 + (1.0 - lam) * pi, runs, "breakpoint"
+            # the augmenting path: per node pair, the candidate its CSR entry came from
             pairs, v = [], self.t
             while v != self.s:
                 u = int(pred[v])
                 pairs.append(u * n + v)
                 v = u
-            groups = np.searchsorted(self.keys, pairs).tolist()
-            fw, bw = [], []
-            room = _INF
-            item = cand.item
-            for gi in groups:
-                lo, best = self.bounds[gi], self.bounds[gi]
-                bv = item(lo)
-                for k in range(lo + 1, self.bounds[gi + 1]):
-                    if item(k) < bv:
-                        best, bv = k, item(k)
-                c = self.order_list[best]
-                if c < J:
-                    fw.append(c)
-                    room = min(room, self.cap_list[c] - float(f[c]))
-                else:
-                    bw.append(c - J)
-                    room = min(room, float(f[c - J]))
+            steps = [gbest[gi] for gi in np.searchsorted(self.keys, pairs).tolist()]
+            room = min(self.cap_list[c] - f[c] if c < J else f[c - J] for c in steps)
             if room == _INF:
                 # the cheapest way to send more is unlimited: t = 0, that path alone
                 x = np.zeros(J)
-                x[fw] = 1.0
+                x[[c for c in steps if c < J]] = 1.0
                 return x, pi, runs, "unlimited path (t = 0)"
-            f[fw] += room
-            if bw:
-                f[bw] = np.maximum(f[bw] - room, 0.0)
+            touched = set()
+            for c in steps:
+                j = c if c < J else c - J
+                f[j] = f[j] + room if c < J else max(f[j] - room, 0.0)
+                g += room * (self.cost_list[j] if c < J else -self.cost_list[j])
+                touched.add(self.group_of[j])
+                touched.add(self.group_of[j + J])
+            self._regroup(touched, f, gcost, gbest)
             d += room
             prev = (pi, slope)
         raise SolverLimitError(f"parametric: more than {limit} augmenting paths; "

@@ -73,22 +73,18 @@ def small_dijkstra(data: list, indptr: list, indices: list, source: int,
     inf = float("inf")
     dist = [inf] * n
     pred = [-9999] * n
-    done = [False] * n
     dist[source] = 0.0
     heap = [(0.0, source)]
     pop, push = heapq.heappop, heapq.heappush
     while heap:
         d, u = pop(heap)
-        if done[u]:
+        if d > dist[u]:           # a stale entry (pushes happen only on strict improvement)
             continue
-        if d > limit:
+        if d > limit or u == target:
             break
-        done[u] = True
-        if u == target:
-            break
-        a, b = indptr[u], indptr[u + 1]
-        for v, w in zip(indices[a:b], data[a:b]):
-            nd = d + w
+        for k in range(indptr[u], indptr[u + 1]):
+            nd = d + data[k]
+            v = indices[k]
             if nd < dist[v]:
                 dist[v] = nd
                 pred[v] = u
