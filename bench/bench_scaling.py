@@ -10,9 +10,11 @@ Usage::
 
     .venv/bin/python bench/bench_scaling.py [--sizes 1000 10000 100000 1000000]
         [--solvers flow double-oracle algorithm1] [--budget 1] [--seed 0] [--flow-max N]
-        [--flow-time-limit SECONDS]
+        [--flow-time-limit SECONDS] [--repeat R]
 
-Prints one line per (size, solver): build time, solve time, value, rounds, gap, peak RSS.
+Prints one line per (size, solver): build time, solve time (best of ``--repeat``), value,
+rounds, gap, peak RSS; then each solver's time / Algorithm 1's, measured side by side, and how
+closely the exact solvers agree.
 """
 
 from __future__ import annotations
@@ -88,44 +90,59 @@ def geometric_cost_graph(n: int, seed: int = 0, stage_length: float = 40.0,
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", type=int, nargs="+", default=[1000, 10000, 100000, 1000000])
-    ap.add_argument("--solvers", nargs="+", default=["flow", "double-oracle", "algorithm1"])
+    ap.add_argument("--solvers", nargs="+",
+                    default=["parametric", "double-oracle", "flow", "algorithm1"])
     ap.add_argument("--budget", type=int, default=1)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--flow-max", type=int, default=10**6, help="skip flow above this size")
     ap.add_argument("--flow-time-limit", type=float, default=600.0,
                     help="HiGHS time limit of the flow LP (s)")
+    ap.add_argument("--repeat", type=int, default=None,
+                    help="best of R timed solves (default 5 up to 10^4 nodes, else 1)")
     args = ap.parse_args(argv)
     for n in args.sizes:
         t0 = time.perf_counter()
         g = geometric_cost_graph(n, args.seed)
         tb = time.perf_counter() - t0
         print(f"N={n} E={g.n_edges} build {tb:.2f} s", flush=True)
-        vals = {}
+        vals, times = {}, {}
+        reps = args.repeat if args.repeat is not None else (5 if n <= 10000 else 1)
         for solver in args.solvers:
             if solver == "flow" and n > args.flow_max:
                 print(f"  {solver:14s} skipped (> --flow-max)")
                 continue
-            gg = CostGraph(n_nodes=g.n_nodes, tail=g.tail, head=g.head, nominal=g.nominal,
-                           attacked=g.attacked, directed=False, source=g.source,
-                           target=g.target)            # fresh caches: count the CSR build
-            t0 = time.perf_counter()
-            try:
-                if solver == "flow":
-                    r = flow_meta_game(gg, budget=args.budget, time_limit=args.flow_time_limit)
-                else:
-                    r = solve_meta_game(gg, solver=solver, budget=args.budget)
-            except SolverLimitError as exc:
-                print(f"  {solver:14s} {time.perf_counter() - t0:8.3f} s  gave up: {exc}")
+            best, r = float("inf"), None
+            for _ in range(reps):
+                gg = CostGraph(n_nodes=g.n_nodes, tail=g.tail, head=g.head, nominal=g.nominal,
+                               attacked=g.attacked, directed=False, source=g.source,
+                               target=g.target)            # fresh caches: count the CSR build
+                t0 = time.perf_counter()
+                try:
+                    if solver == "flow":
+                        r = flow_meta_game(gg, budget=args.budget,
+                                           time_limit=args.flow_time_limit)
+                    else:
+                        r = solve_meta_game(gg, solver=solver, budget=args.budget)
+                except SolverLimitError as exc:
+                    print(f"  {solver:14s} {time.perf_counter() - t0:8.3f} s  gave up: {exc}")
+                    r = None
+                    break
+                best = min(best, time.perf_counter() - t0)
+            if r is None:
                 continue
-            ts = time.perf_counter() - t0
+            ts = times[solver] = best
             vals[solver] = r.value
             rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-            print(f"  {solver:14s} {ts:8.3f} s  value {r.value:.10f}  rounds {r.rounds:4d}  "
+            print(f"  {solver:14s} {ts:8.4f} s  value {r.value:.10f}  rounds {r.rounds:4d}  "
                   f"paths {len(r.paths):3d} attacks {len(r.attacks):3d}  gap {r.gap:.2e}  "
                   f"peak RSS {rss:.0f} MB", flush=True)
-        if "flow" in vals and "double-oracle" in vals:
-            rel = abs(vals["flow"] - vals["double-oracle"]) / max(1.0, abs(vals["flow"]))
-            print(f"  |flow - double-oracle| / value = {rel:.2e}")
+        if "algorithm1" in times:
+            print("  time / Algorithm 1: " + ", ".join(
+                f"{s} {t / times['algorithm1']:.2f}" for s, t in times.items() if s != "algorithm1"))
+        exact = [vals[s] for s in vals if s != "algorithm1"]
+        if len(exact) > 1:
+            spread = (max(exact) - min(exact)) / max(1.0, abs(exact[0]))
+            print(f"  exact solvers agree to {spread:.2e} (relative)")
 
 
 if __name__ == "__main__":

@@ -338,7 +338,10 @@ def _open(url: str, key: Any, tlog: Any, *, poke: bool, timeout: float = 10.0) -
 def _reconnector(url: str, key: Any) -> Callable[[], Any]:
     """Reopen a stream link (TCP, serial) that closed; the .tlog is not continued."""
     def reconnect() -> Any:   # ask for a heartbeat at once instead of waiting for the next one
-        return _open(url, key, None, poke=True, timeout=1.0)
+        try:
+            return _open(url, key, None, poke=True, timeout=1.0)
+        except OSError as exc:          # closed again at once (e.g. refused mid-cut)
+            raise LinkError(f"reconnect to {url}: {exc}") from None
     return reconnect
 
 

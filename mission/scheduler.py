@@ -121,6 +121,13 @@ class Scheduler(StageBook):
         self.loss_since_mc = False
         self.link_losses: list[list[float]] = []
         self._last_rx = time.monotonic()
+        # silences judged at arrival, on the wall clock the .tlog stamps (see _on_any)
+        self._wall_rx: float | None = None
+        self._wall_t0 = time.time() - (time.monotonic() - self.t0)
+        self._wait_since: float | None = None       # in an ACK wait since (wall)
+        self._free_since = -math.inf                # the last ACK wait ended (wall)
+        self._gap: tuple[float, float, float] | None = None
+        self._ack_wall: float | None = None
         self._latest_mc = -1
         self._next_reconnect = 0.0
         self.link, self._sub, self._rx = None, None, None
@@ -133,14 +140,28 @@ class Scheduler(StageBook):
             if s is not None:
                 s.close()
         self.link = link
-        self._sub = link.subscribe(_TYPES)
+        # the callback first: it has judged a message's silence before the loop can read it
         self._rx = link.subscribe(None, callback=self._on_any)
+        self._sub = link.subscribe(_TYPES)
         self._last_rx = time.monotonic()
 
     def _on_any(self, msg: Any) -> None:  # reader thread: keep it tiny
+        """Every arrival: a silence over ``silence`` s before it is a link loss if the scheduler
+        could have seen it, i.e. was not in one ACK wait all along (the rule the .tlog
+        reconstruction applies, on the same clock; the loop's own check may come too late on
+        a busy machine)."""
+        t = time.time()
+        a, self._wall_rx = self._wall_rx, t
         self._last_rx = time.monotonic()
-        if msg.get_type() == "MISSION_CURRENT":
+        if a is not None and t - a > self.silence and self.lost_at is None:
+            tau = max(a + self.silence, self._free_since)
+            if tau < (self._wait_since if self._wait_since is not None else t):
+                self._gap = (a, t, tau)
+        mtype = msg.get_type()
+        if mtype == "MISSION_CURRENT":
             self._latest_mc = int(msg.seq)
+        elif mtype == "COMMAND_ACK" and self._wait_since is not None:
+            self._ack_wall = t
 
     def now(self) -> float:
         return time.monotonic() - self.t0
@@ -169,6 +190,16 @@ class Scheduler(StageBook):
                 else f"param{act.index}={params[act.index - 1]:g}")
         text = f"{command_name(cmd).replace('MAV_CMD_', '')}({args})"
         link, t_start, sends, result = self.link, time.monotonic(), 0, MavResult.TIMEOUT
+        self._wait_since, self._ack_wall = time.time(), None
+        try:
+            return self._command_wait(link, cmd, params, text, valid_seq, t_start)
+        finally:   # the wait ended when the ACK arrived (or now, on a give-up)
+            self._wait_since = None
+            self._free_since = self._ack_wall if self._ack_wall is not None else time.time()
+
+    def _command_wait(self, link: Any, cmd: int, params: Any, text: str, valid_seq: int | None,
+                      t_start: float) -> tuple[str, str, int, float]:
+        sends, result = 0, MavResult.TIMEOUT
         try:
             with link.subscribe({"COMMAND_ACK"}, lambda a: int(a.command) == cmd) as sub:
                 for confirmation in range(self.command_retries + 1):
@@ -268,6 +299,14 @@ class Scheduler(StageBook):
             self._release()
 
     def _handle(self, m: Any) -> None:
+        gap, self._gap = self._gap, None
+        if gap is not None and self.lost_at is None:   # a silence the loop did not see live
+            a, t, tau = gap
+            self.loss_since_mc = True
+            self.link_losses.append([a - self._wall_t0, t - self._wall_t0])
+            self.event("LINK_LOST", f"no message from the vehicle for {tau - a:.1f} s")
+            self.event("LINK_RESTORED", f"telemetry back after {t - a:.1f} s of silence")
+            self._request_current()
         if self.lost_at is not None and self._last_rx > self.lost_at:  # telemetry is back
             self.link_losses[-1][1] = self.now()
             silent = self.link_losses[-1][1] - self.link_losses[-1][0]
@@ -318,7 +357,7 @@ class Scheduler(StageBook):
                 try:
                     self.attach(self.reconnect())
                     self.event("RECONNECTED", str(self.link.url))
-                except LinkError as exc:
+                except (LinkError, OSError) as exc:
                     self.event("RECONNECT_FAILED", " ".join(str(exc).split()))
 
     def _request_current(self) -> None:
