@@ -191,7 +191,7 @@ def fly(roadmap_or_path: Any, *, connect: str | None = None, seed: int | None = 
         return build_mission(roadmap, sample, end=end, actuator=a, bake=baked,
                              home_item=ap_id != AUTOPILOT_PX4, autopilot=ap_id)
 
-    vehicle = fa = link = sched = glitch = None
+    vehicle = fa = link = sched = glitch = tlog_w = None
     mission = None
     pre_events: list[FlightEvent] = []
     upload_info: dict | None = None
@@ -233,7 +233,11 @@ def fly(roadmap_or_path: Any, *, connect: str | None = None, seed: int | None = 
                     mission = build(ml.autopilot or AUTOPILOT_ARDUPILOT)
                 notify(observer, "on_plan", route, sample, mission)
                 up = transfer_mavsdk.upload(ml, mission, verify=True)
-        link = _open(url, key, tlog, poke=connect is None)
+        if tlog is not None:          # one writer for every (re)opened link: one ordered file
+            from .link_io import Tlog
+
+            tlog_w = Tlog(tlog)
+        link = _open(url, key, tlog_w, poke=connect is None)
         link.wait_ready(30.0)
         if mission is None:
             mission = build(link.autopilot)
@@ -252,7 +256,7 @@ def fly(roadmap_or_path: Any, *, connect: str | None = None, seed: int | None = 
         upload_info = {"items": up.items, "verified": up.verified, "seconds": up.seconds,
                        "backend": up.backend, "message": up.message}
         early("UPLOADED", up.message)
-        reconnect = _reconnector(url, key) if link.url.kind in ("tcp", "serial") else None
+        reconnect = _reconnector(url, key, tlog_w) if link.url.kind in ("tcp", "serial") else None
         hook = None
         if gcs_attacker:
             from .flight_attack import FlightAttacker
@@ -282,7 +286,7 @@ def fly(roadmap_or_path: Any, *, connect: str | None = None, seed: int | None = 
         result = _result(roadmap, route, sample, mission, sched, model, fa, vehicle, t0, seed,
                          attacker_seed, bake, end, link, connect, backend, upload_info, pre_events,
                          interrupted=True, glitch=glitch)
-        _shutdown(link, vehicle)
+        _shutdown((sched.link if sched is not None else None, link), vehicle, tlog_w)
         flown = sum(1 for s in result.stages if not s.missed)
         raise FlightInterrupted(f"interrupted: countermeasure off ({ack}), {flown} of "
                                 f"{sum(int(roadmap.stages[e]) for e in sample.edges)} stages flown, "
@@ -296,14 +300,14 @@ def fly(roadmap_or_path: Any, *, connect: str | None = None, seed: int | None = 
                 sched.switch_off(0.5)
             except Exception:  # noqa: BLE001 - the original error is the one to report
                 pass
-        _shutdown(link, vehicle)
+        _shutdown((sched.link if sched is not None else None, link), vehicle, tlog_w)
         raise
     if glitch is not None:
         glitch.close()
     result = _result(roadmap, route, sample, mission, sched, model, fa, vehicle, t0, seed,
                      attacker_seed, bake, end, link, connect, backend, upload_info, pre_events,
                      glitch=glitch)
-    _shutdown(link, vehicle)
+    _shutdown((sched.link if sched is not None else None, link), vehicle, tlog_w)
     if rrd is not None:
         _record(result, rrd)
     notify(observer, "on_finish", result)
@@ -335,11 +339,12 @@ def _open(url: str, key: Any, tlog: Any, *, poke: bool, timeout: float = 10.0) -
     return link
 
 
-def _reconnector(url: str, key: Any) -> Callable[[], Any]:
-    """Reopen a stream link (TCP, serial) that closed; the .tlog is not continued."""
+def _reconnector(url: str, key: Any, tlog: Any = None) -> Callable[[], Any]:
+    """Reopen a stream link (TCP, serial) that closed; it writes on to the same ``tlog``
+    (a shared :class:`mission.link_io.Tlog`)."""
     def reconnect() -> Any:   # ask for a heartbeat at once instead of waiting for the next one
         try:
-            return _open(url, key, None, poke=True, timeout=1.0)
+            return _open(url, key, tlog, poke=True, timeout=1.0)
         except OSError as exc:          # closed again at once (e.g. refused mid-cut)
             raise LinkError(f"reconnect to {url}: {exc}") from None
     return reconnect
@@ -354,9 +359,12 @@ def _off_once(link: Any, actuator: Actuator) -> str:
         return type(exc).__name__
 
 
-def _shutdown(link: Any, vehicle: Any) -> None:
-    if link is not None:
+def _shutdown(links: tuple, vehicle: Any, tlog: Any = None) -> None:
+    """Close every link the flight opened (the first and a reconnected one), the .tlog last."""
+    for link in dict.fromkeys(x for x in links if x is not None):
         link.close()
+    if tlog is not None:
+        tlog.close()
     if vehicle is not None:
         vehicle.stop()
 

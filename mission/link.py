@@ -93,6 +93,7 @@ class Link(LinkIO):
         self.sent = 0
         self.gcs_heartbeats_seen = 0
         self._tlog = tlog
+        self._owns_tlog = True          # open_link: False for a shared Tlog
         self._io_lock = threading.Lock()
         self._subs_lock = threading.Lock()
         self._subs: tuple[Subscription, ...] = ()
@@ -264,7 +265,7 @@ class Link(LinkIO):
             self.conn.close()
         except OSError:
             pass
-        if self._tlog is not None:
+        if self._tlog is not None and self._owns_tlog:
             self._tlog.close()
 
     @property
@@ -296,8 +297,10 @@ def open_link(url: str, *, source_system: int = 255, source_component: int = 190
         Our ids (255/190 = a GCS, MAV_COMP_ID_MISSIONPLANNER).
     signing_key : path or 32 bytes, optional
         MAVLink 2 signing (see :func:`load_signing_key`): sign all output, reject unsigned input.
-    tlog : path, optional
+    tlog : path or :class:`mission.link_io.Tlog`, optional
         Write all traffic in and out as a .tlog (8-byte big-endian usec timestamp + raw packet).
+        A Tlog object is shared, not owned: closing the link leaves it open (a reopened link
+        goes on writing the same file, in order).
     heartbeat_timeout : float or None
         Seconds to wait for the first vehicle heartbeat (None: do not wait).
     baud : int, optional
@@ -321,7 +324,8 @@ def open_link(url: str, *, source_system: int = 255, source_component: int = 190
     """
     parsed = parse_url(url, baud=baud)
     key = load_signing_key(signing_key) if signing_key is not None else None
-    log = Tlog(tlog) if tlog is not None else None
+    owned = tlog is not None and not isinstance(tlog, Tlog)
+    log = Tlog(tlog) if owned else tlog
     try:
         kw: dict[str, Any] = {}
         if parsed.kind == "serial":
@@ -331,18 +335,19 @@ def open_link(url: str, *, source_system: int = 255, source_component: int = 190
         conn = mavutil.mavlink_connection(parsed.pymavlink(), source_system=source_system,
                                           source_component=source_component, **kw)
     except (OSError, ValueError) as exc:
-        if log is not None:
+        if owned:
             log.close()
         text = getattr(exc, "strerror", None) or str(exc)
         raise LinkError(f"cannot open {url}: {text}") from None
     except Exception as exc:  # pymavlink raises odd types (serial.SerialException...)
-        if log is not None:
+        if owned:
             log.close()
         raise LinkError(f"cannot open {url}: {exc}") from None
     if key is not None:
         conn.setup_signing(key, sign_outgoing=True, allow_unsigned_callback=lambda mav, msg_id: False)
     link = Link(conn, parsed, source_system=source_system, source_component=source_component,
                 signing_key=key, tlog=log, target_system=target_system)
+    link._owns_tlog = owned
     if heartbeat_timeout is not None and not link.wait_heartbeat(heartbeat_timeout):
         hint = link.silence_hint()
         if not hint and link.gcs_heartbeats_seen:

@@ -67,7 +67,7 @@ def route():
 # seed 1: path S-T, no release around the cut; seed 13: path S-T, stage 1 defends and stage 2
 # does not, so the early "off" of stage 1 falls in the cut and cannot be sent
 @pytest.mark.parametrize("seed", [1, 13])
-def test_tcp_link_cut_reconnects_and_reports_missed_stages(route, seed):
+def test_tcp_link_cut_reconnects_and_reports_missed_stages(route, seed, tmp_path):
     rm = route.roadmap
     home = (float(rm.lat[rm.start]), float(rm.lon[rm.start]), float(rm.origin[2]))
     marks: dict[str, float] = {}  # vehicle sim time of: cut, reconnected, restored
@@ -96,7 +96,7 @@ def test_tcp_link_cut_reconnects_and_reports_missed_stages(route, seed):
 
         try:
             r = fly(SIMPLE, route=route, connect=proxy.url, seed=seed, silence=0.5,
-                    observer=CutDuringStage1(), timeout=50)
+                    observer=CutDuringStage1(), timeout=50, tlog=tmp_path / "cut.tlog")
         finally:
             for t in timers:
                 t.cancel()
@@ -173,3 +173,17 @@ def test_tcp_link_cut_reconnects_and_reports_missed_stages(route, seed):
     assert [d.cost for d in r.stages] == [S[0 if d.defend else 1][1] for d in r.stages]
     assert r.to_dict()["missed"] == [{"path_index": p, "stage": k} for p, k in r.missed]
     assert seconds < 60
+
+    # the .tlog goes on after the reconnect: both connections' traffic, up to the landing
+    from pymavlink import mavutil
+
+    log = mavutil.mavlink_connection(str(tmp_path / "cut.tlog"))
+    msgs = []
+    while (m := log.recv_match()) is not None:
+        msgs.append(m)
+    stamps = [m._timestamp for m in msgs]
+    assert stamps == sorted(stamps)
+    last_item = len(r.mission.items) - 1
+    assert any(m.get_type() == "MISSION_ITEM_REACHED" and m.seq == last_item for m in msgs)
+    gap = max(b - a for a, b in zip(stamps[:-1], stamps[1:]))
+    assert 2.0 < gap < 6.0                      # the cut, and traffic on both sides of it
