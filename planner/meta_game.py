@@ -1,4 +1,4 @@
-"""The meta-game over a roadmap (Section II / IV of the paper): one front door, four solvers.
+"""The meta-game over a roadmap (Section II / IV of the paper): one front door, five solvers.
 
 The defender picks a simple start-goal path ``pi``, the attacker an attack set ``A`` of at most
 ``B`` attackable edges (B = 1 in the paper: exactly one edge); the attacker receives (Eq.
@@ -11,8 +11,10 @@ and ``W_NE = min_y max_z y'Wz`` (Eq. MGZS-sol). Solvers (all return :class:`Meta
 - ``"enumerate"`` -- :func:`enumerate_meta_game`, the paper's method (all paths x attack sets,
   one LP); refuses past ``max_paths`` simple paths.
 - ``"flow"`` -- :func:`flow_meta_game`, the exact polynomial edge-usage LP + flow decomposition.
-- ``"double-oracle"`` -- :func:`double_oracle_meta_game`, exact and the one that scales
-  (10^6 nodes).
+- ``"parametric"`` -- :func:`parametric_meta_game`, exact parametric min-cost flow (successive
+  shortest paths, no LP) when every ``w_e >= m_e``; the default.
+- ``"double-oracle"`` -- :func:`double_oracle_meta_game`, exact, also for ``w_e < m_e``; scales to
+  10^6 nodes.
 - ``"algorithm1"`` -- :func:`algorithm1_meta_game`, the paper's heuristic (not an equilibrium).
 
 Budget semantics: attack sets have ``min(B, #attackable)`` edges. With every ``delta_e = w_e -
@@ -67,7 +69,9 @@ def solve_meta_game(graph: CostGraph, *, solver: str = "auto", budget: int = 1,
     solver : {"auto", "enumerate", "flow", "parametric", "double-oracle", "algorithm1"}
         ``"auto"``: ``parametric`` when every ``w_e >= m_e >= 0`` (the paper's matrices: one
         shortest-path run per equilibrium path and no LP; the fastest exact solver measured
-        from 4 to 10^6 nodes, see the README); otherwise enumeration if the graph has at most
+        from 4 to 10^5 nodes, and within 1.3x of the double oracle at 10^6, see the README;
+        a pathological augmenting-path count falls through to the rules below); otherwise
+        enumeration if the graph has at most
         ``AUTO_MAX_EDGES`` edges, at most ``AUTO_MAX_PATHS`` = 256 simple paths (enumerated
         lazily, at most 50000 DFS steps) and W at most 50000 entries; else double oracle. If
         double oracle cannot run (``w_e < 0``, or ``delta_e < 0`` on a directed graph with

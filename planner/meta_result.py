@@ -1,7 +1,7 @@
 """The meta-game's result type and the small helpers every solver shares.
 
 :class:`MetaGameResult` is one frozen object for every solver (``enumerate``, ``flow``,
-``double-oracle``, ``algorithm1``); :func:`comb_decomposition` turns attack marginals into a
+``parametric``, ``double-oracle``, ``algorithm1``); :func:`comb_decomposition` turns attack marginals into a
 distribution over attack sets; :func:`attacker_best_response` / :func:`defender_best_response`
 are the two best-response oracles used for certified bounds.
 
@@ -48,7 +48,7 @@ class MetaGameResult:
     value : float
         ``W_NE`` (Eq. MGZS-sol); for ``solver="algorithm1"`` it is ``L_SEA``.
     solver : str
-        ``"enumerate" | "flow" | "double-oracle" | "algorithm1"``.
+        ``"enumerate" | "flow" | "parametric" | "double-oracle" | "algorithm1"``.
     paths : tuple of tuple of int
         Node sequences of the defender's support, most likely first.
     path_probabilities : numpy.ndarray

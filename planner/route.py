@@ -220,10 +220,12 @@ def solve(roadmap: Roadmap, *, solver: str = "auto", budget: int | None = None,
     Parameters
     ----------
     roadmap : Roadmap
-    solver : {"auto", "enumerate", "flow", "double-oracle", "algorithm1"}
+    solver : {"auto", "enumerate", "flow", "parametric", "double-oracle", "algorithm1"}
         ``enumerate`` is the paper's path enumeration (small roadmaps only), ``flow`` the
-        polynomial flow LP, ``double-oracle`` the scaling exact solver, ``algorithm1`` the
-        paper's heuristic (Algorithm 1, not an equilibrium). ``auto`` picks an exact one.
+        polynomial flow LP, ``parametric`` the parametric min-cost flow (every ``w_e >= m_e``),
+        ``double-oracle`` the other scaling exact solver, ``algorithm1`` the paper's heuristic
+        (Algorithm 1, not an equilibrium). ``auto`` picks an exact one (see
+        :func:`planner.meta_game.solve_meta_game`).
     budget : attack budget B (edges the attacker may attack); default: the roadmap's.
     detections, stop : edge-game options (default: the roadmap's).
 

@@ -21,6 +21,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 from pymavlink import mavutil
 
+import test_vehicle
 from mission.vehicle import Vehicle
 from mission.vehicle_params import ParamServer, param_name
 
@@ -32,18 +33,8 @@ NEW = ("SIM_GPS1_GLTCH_X", "SIM_GPS1_GLTCH_Y", "SIM_GPS1_GLTCH_Z")
 OLD = ("SIM_GPS_GLITCH_X", "SIM_GPS_GLITCH_Y", "SIM_GPS_GLITCH_Z")
 
 
-class Gcs:
-    def __init__(self, url: str):
-        self.c = mavutil.mavlink_connection(url, source_system=255, source_component=190)
-        self.c.mav.heartbeat_send(6, 8, 0, 0, 0)
-
-    def recv(self, types, timeout: float = 2.0, cond=None):
-        end = time.monotonic() + timeout
-        while (left := end - time.monotonic()) > 0:
-            m = self.c.recv_match(type=types, blocking=True, timeout=left)
-            if m is not None and (cond is None or cond(m)):
-                return m
-        return None
+class Gcs(test_vehicle.Gcs):
+    """tests/test_vehicle.py's ground station, plus the parameter list."""
 
     def list_params(self) -> dict[int, tuple[str, float, int, int]]:
         """index -> (name, value, type, count), until every index 0..count-1 is seen."""
