@@ -27,7 +27,10 @@ sparse|complete|geometric, ``n``, ``degree`` (sparse), ``k`` (geometric), ``stag
 ``{"S-T" = 6, "S-1,1-T" = 3, "*" = 2}`` by edge label ``u-v``, several edges per key
 comma-separated, ``*`` = every other edge), ``detections`` (L), ``attack_budget``, ``stop``,
 ``solver``; ``track`` (a path, node ids: adds P(defender flies it) and P(attack on it) to the
-row); simulate: ``accounting``; fly: ``connect``, ``speedup``, ``attacker_seed``.
+row); simulate: ``accounting``; fly: ``connect``, ``speedup``, ``attacker_seed``,
+``physical_attack`` (``"gps-glitch"`` on ArduPilot SITL); simulate and fly: ``attack_edge``
+(``"u,v"`` or ``[u, v]``: a fixed attacker) and ``attack_policy`` (``equilibrium`` | ``always`` |
+``never``), as the CLI's ``--attack-edge`` / ``--attack-policy``.
 In ``[job.sweep]`` any of them may be a list; ``stages`` and ``generate`` may be tables of lists
 (``stages."S-T" = [2, 4]``, ``generate.n = [4, 6]``), swept as ``stages.S-T`` / ``generate.n``.
 

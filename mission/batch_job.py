@@ -214,6 +214,9 @@ def _fly(job, roadmap, route, rrd: str | None) -> dict[str, Any]:
     p = job.params
     kwargs = dict(connect=p.get("connect"), seed=p["seed"], attacker_seed=p.get("attacker_seed"),
                   speedup=p.get("speedup"), rrd=rrd)
+    extra = dict(attack_edge=_edge_pair(p), attack_policy=p.get("attack_policy"),
+                 physical_attack=p.get("physical_attack"))
+    kwargs.update({k: v for k, v in extra.items() if v is not None})
     try:
         accepted = inspect.signature(fly).parameters
     except (TypeError, ValueError):
@@ -269,7 +272,14 @@ def execute_job(job, rrd_dir: str | None = None) -> dict[str, Any]:
         else:
             from mission.sortie import simulate
 
-            sim = simulate(route, p["runs"], seed=p["seed"],
+            attacker = None
+            if p.get("attack_edge") is not None or p.get("attack_policy") is not None:
+                from .flight_attack import attacker_model
+
+                # the attacker's seed as simulate derives it (second child of the job's seed)
+                attacker = attacker_model(route, _edge_pair(p), p.get("attack_policy"),
+                                          np.random.SeedSequence(p["seed"]).spawn(2)[1])
+            sim = simulate(route, p["runs"], seed=p["seed"], attacker=attacker,
                            accounting=p.get("accounting", "paper"))
             out.update(mean_cost=sim.mean_cost, stderr=sim.stderr,
                        predicted_cost=sim.predicted_cost, sim_seconds=sim.seconds)
@@ -280,6 +290,12 @@ def execute_job(job, rrd_dir: str | None = None) -> dict[str, Any]:
     if rrd is not None:
         out["rrd"] = rrd
     return {k: _plain(v) for k, v in out.items()}
+
+
+def _edge_pair(p: dict) -> tuple[str, str] | None:
+    """The job's ``attack_edge`` ("u,v") as a pair of node-id texts."""
+    e = p.get("attack_edge")
+    return None if e is None else tuple(e.split(","))
 
 
 def _plain(v):

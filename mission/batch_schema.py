@@ -13,7 +13,9 @@ import math
 from planner.errors import RoadmapError
 from planner.roadmap_schema import STOP_MODES, describe, fmt, parse_stage_cost
 
+from .attacker import ATTACK_POLICIES
 from .cmd_plan import SOLVERS
+from .physical_attack import PHYSICAL_ATTACKS
 
 __all__ = ["ACTIONS", "GENERATE_KINDS", "ACCOUNTINGS", "DEFAULT_RUNS", "JOB_KEYS", "TOP_KEYS",
            "GENERATE_KEYS", "Bad", "check_value", "check_keys", "check_job", "sweep_axes",
@@ -26,14 +28,16 @@ DEFAULT_RUNS = 10_000
 """Sorties of a simulate job without ``runs``."""
 JOB_KEYS = ("name", "action", "roadmap", "generate", "seed", "runs", "repeat", "sweep",
             "stage_cost", "r1", "r2", "s11", "stages", "detections", "attack_budget", "stop",
-            "solver", "track", "accounting", "connect", "speedup", "attacker_seed")
+            "solver", "track", "accounting", "connect", "speedup", "attacker_seed",
+            "attack_edge", "attack_policy", "physical_attack")
 TOP_KEYS = ("name", "description", "defaults", "job")
 GENERATE_KEYS = ("kind", "n", "degree", "k", "stage_scale", "stage_length", "side", "seed")
 NOT_IN_DEFAULTS = ("name", "sweep")
 NOT_SWEPT = ("name", "sweep", "repeat")
 #: keys that matter only to some actions (dropped from the others' parameters and job key)
 ONLY_FOR = {"runs": ("simulate",), "accounting": ("simulate",), "connect": ("fly",),
-            "speedup": ("fly",), "attacker_seed": ("fly",)}
+            "speedup": ("fly",), "attacker_seed": ("fly",), "attack_edge": ("simulate", "fly"),
+            "attack_policy": ("simulate", "fly"), "physical_attack": ("fly",)}
 
 
 class Bad(Exception):
@@ -64,6 +68,14 @@ def _choice(options):
             raise Bad(f"must be one of {', '.join(map(repr, options))}, got {describe(v)}")
         return v
     return check
+
+
+def _edge(v):
+    """``"u,v"`` or ``[u, v]`` (node ids) -> ``"u,v"`` (a flat value for the results table)."""
+    parts = v.split(",") if type(v) is str else v if type(v) is list else None
+    if parts is None or len(parts) != 2 or not all(str(x).strip() for x in parts):
+        raise Bad(f"must be two node ids, \"from,to\" or [from, to], got {describe(v)}")
+    return ",".join(str(x).strip() for x in parts)
 
 
 def _str(v):
@@ -139,7 +151,9 @@ _CHECKS = {
     "stages": _stages, "detections": lambda v: _int(v, 1),
     "attack_budget": lambda v: _int(v, 1), "stop": _choice(STOP_MODES),
     "solver": _choice(SOLVERS), "track": _track, "accounting": _choice(ACCOUNTINGS),
-    "connect": _str, "speedup": lambda v: _num(v, positive=True), "attacker_seed": _int}
+    "connect": _str, "speedup": lambda v: _num(v, positive=True), "attacker_seed": _int,
+    "attack_edge": _edge, "attack_policy": _choice(ATTACK_POLICIES),
+    "physical_attack": _choice(PHYSICAL_ATTACKS)}
 
 
 def check_keys(table: dict, allowed, err, where: str = "") -> None:

@@ -573,3 +573,52 @@ def test_jobs_from_accepts_jobs_and_tables_but_not_a_mixture():
         jobs_from([jobs[0], {"roadmap": "a.json"}])
     with pytest.raises(BatchError, match="resume needs an output folder"):
         run_batch(jobs, resume=True)
+
+
+
+def test_attacker_keys_sweep_fixed_attackers_against_the_equilibrium(tmp_path):
+    # against fixed, non-equilibrium attackers the secure mixed route costs <= W_NE (+ noise)
+    b = write(tmp_path / "attackers.toml", f"""
+[[job]]
+name = "fixed"
+action = "simulate"
+roadmap = "{SIMPLE}"
+runs = 20000
+seed = 3
+attack_edge = "S,T"
+sweep = {{ attack_policy = ["always", "never"] }}
+
+[[job]]
+name = "eq"
+action = "simulate"
+roadmap = "{SIMPLE}"
+runs = 20000
+seed = 3
+attack_policy = "equilibrium"
+""")
+    jobs = load_batch(b)
+    assert [j.params.get("attack_policy") for j in jobs] == ["always", "never", "equilibrium"]
+    assert [j.params.get("attack_edge") for j in jobs] == ["S,T", "S,T", None]
+    res = run_batch(jobs, out=tmp_path / "out", workers=0)
+    assert res.ok == 3, res.rows
+    for r in res.rows:
+        assert r["mean_cost"] <= W_SIMPLE + 3 * r["stderr"]
+    by = {r["name"]: r for r in res.rows}
+    eq = by["eq"]
+    assert abs(eq["mean_cost"] - W_SIMPLE) <= 3 * eq["stderr"]
+    always, never = ([r for name, r in by.items() if p in name][0] for p in ("always", "never"))
+    assert always["mean_cost"] != never["mean_cost"]                # the keys take effect
+
+
+@pytest.mark.parametrize("line, needle", [
+    ('attack_edge = "S"', "attack_edge: must be two node ids"),
+    ('attack_policy = "sometimes"', "attack_policy: must be one of"),
+    ('physical_attack = "jam"', "physical_attack: must be one of"),
+])
+def test_attacker_keys_bad_values_are_one_line(tmp_path, line, needle):
+    b = write(tmp_path / "bad.toml",
+              f'[[job]]\nname = "x"\naction = "fly"\nroadmap = "{SIMPLE}"\n{line}\n')
+    with pytest.raises(BatchError) as info:
+        load_batch(b)
+    msg = str(info.value)
+    assert needle in msg and msg.startswith(f"{b}: ") and "\n" not in msg
