@@ -185,5 +185,6 @@ def test_tcp_link_cut_reconnects_and_reports_missed_stages(route, seed, tmp_path
     assert stamps == sorted(stamps)
     last_item = len(r.mission.items) - 1
     assert any(m.get_type() == "MISSION_ITEM_REACHED" and m.seq == last_item for m in msgs)
-    gap = max(b - a for a, b in zip(stamps[:-1], stamps[1:]))
+    heard = [m._timestamp for m in msgs if m.get_srcSystem() == 1]      # from the vehicle
+    gap = max(b - a for a, b in zip(heard[:-1], heard[1:]))
     assert 2.0 < gap < 6.0                      # the cut, and traffic on both sides of it
