@@ -622,3 +622,30 @@ def test_attacker_keys_bad_values_are_one_line(tmp_path, line, needle):
         load_batch(b)
     msg = str(info.value)
     assert needle in msg and msg.startswith(f"{b}: ") and "\n" not in msg
+
+
+def test_sitl_batch_flies_with_gps_glitches_on_a_vehicle_given_by_connect(tmp_path):
+    # missions/batch-sitl.toml against the embedded vehicle (ArduPilot personality, SITL's
+    # glitch parameters) given with --connect, as a user without SITL would run it
+    from mission.vehicle import Vehicle
+    from planner.roadmap import load_roadmap
+
+    rm = load_roadmap(SIMPLE)
+    home = (float(rm.lat[rm.start]), float(rm.lon[rm.start]), float(rm.origin[2]))
+    jobs = load_batch(MISSIONS / "batch-sitl.toml")
+    assert len(jobs) == 5 and all(j.action == "fly" and j.params["physical_attack"] == "gps-glitch"
+                                  for j in jobs)
+    with Vehicle("udpin:127.0.0.1:0", speedup=40, home=home, boot_seconds=0.05,
+                 prearm_seconds=0.05) as v:
+        res = run_batch(MISSIONS / "batch-sitl.toml", out=tmp_path / "out", workers=2,
+                        connect=v.connect_url)
+        params = v.params
+        log = v.param_log
+    assert res.ok == 5, [r.get("error") for r in res.rows]
+    assert all(r["fly_completed"] for r in res.rows)
+    # glitches were written during the flights and every one was cleared
+    glitch = [(t, name, value) for t, name, value in log if "GLTCH" in name]
+    assert any(value != 0 for _, _, value in glitch)
+    assert all(value == 0 for name, value in params.items() if "GLTCH" in name)
+    never = [r for r in res.rows if r["name"].endswith("attack_policy=never]")]
+    assert len(never) == 1 and never[0]["detections"] == 0

@@ -320,7 +320,7 @@ def collect_flight(g: Gcs, until, timeout: float = 15.0, on_msg=None):
 
 
 def test_full_flight_ardupilot():
-    speedup = 50.0
+    speedup = 25.0  # enough position samples per leg on a busy machine
     with running(speedup=speedup) as (v, connect):
         lat0, lon0, _ = v.autopilot.home
         d = 1e-3
