@@ -150,7 +150,7 @@ def run_upload(args) -> int:
                 res = transfer_mavsdk.upload(ml, mission, verify=True)
                 autopilot = ml.autopilot
         else:
-            from .fly import _open
+            from .link_session import open_vehicle_link as _open
             from .transfer import upload
 
             link = _open(url, key, None, poke=vehicle is not None)

@@ -36,6 +36,7 @@ from .flight import Fanout, FlightEvent, FlightResult, notify
 from .flight_attack import attacker_model
 from .items import (AUTOPILOT_ARDUPILOT, AUTOPILOT_PX4, Actuator, build_mission,
                     default_actuator, parse_actuator)
+from .link_session import open_vehicle_link, reconnector, shutdown, switch_off_once
 from .physical_attack import PHYSICAL_ATTACKS, GpsGlitch, parse_offset
 from .scheduler import Scheduler
 from .stage_plan import bake_decisions, draw_uniforms, expected_field_cost
@@ -237,7 +238,7 @@ def fly(roadmap_or_path: Any, *, connect: str | None = None, seed: int | None = 
             from .link_io import Tlog
 
             tlog_w = Tlog(tlog)
-        link = _open(url, key, tlog_w, poke=connect is None)
+        link = open_vehicle_link(url, key, tlog_w, poke=connect is None)
         link.wait_ready(30.0)
         if mission is None:
             mission = build(link.autopilot)
@@ -256,7 +257,7 @@ def fly(roadmap_or_path: Any, *, connect: str | None = None, seed: int | None = 
         upload_info = {"items": up.items, "verified": up.verified, "seconds": up.seconds,
                        "backend": up.backend, "message": up.message}
         early("UPLOADED", up.message)
-        reconnect = _reconnector(url, key, tlog_w) if link.url.kind in ("tcp", "serial") else None
+        reconnect = reconnector(url, key, tlog_w) if link.url.kind in ("tcp", "serial") else None
         hook = None
         if gcs_attacker:
             from .flight_attack import FlightAttacker
@@ -282,11 +283,11 @@ def fly(roadmap_or_path: Any, *, connect: str | None = None, seed: int | None = 
             ack = sched.switch_off(0.5)
             sched.event("INTERRUPTED", f"Ctrl-C: countermeasure off ({ack})")
         elif link is not None and mission is not None:
-            ack = _off_once(link, mission.actuator)
+            ack = switch_off_once(link, mission.actuator)
         result = _result(roadmap, route, sample, mission, sched, model, fa, vehicle, t0, seed,
                          attacker_seed, bake, end, link, connect, backend, upload_info, pre_events,
                          interrupted=True, glitch=glitch)
-        _shutdown((sched.link if sched is not None else None, link), vehicle, tlog_w)
+        shutdown((sched.link if sched is not None else None, link), vehicle, tlog_w)
         flown = sum(1 for s in result.stages if not s.missed)
         raise FlightInterrupted(f"interrupted: countermeasure off ({ack}), {flown} of "
                                 f"{sum(int(roadmap.stages[e]) for e in sample.edges)} stages flown, "
@@ -300,73 +301,18 @@ def fly(roadmap_or_path: Any, *, connect: str | None = None, seed: int | None = 
                 sched.switch_off(0.5)
             except Exception:  # noqa: BLE001 - the original error is the one to report
                 pass
-        _shutdown((sched.link if sched is not None else None, link), vehicle, tlog_w)
+        shutdown((sched.link if sched is not None else None, link), vehicle, tlog_w)
         raise
     if glitch is not None:
         glitch.close()
     result = _result(roadmap, route, sample, mission, sched, model, fa, vehicle, t0, seed,
                      attacker_seed, bake, end, link, connect, backend, upload_info, pre_events,
                      glitch=glitch)
-    _shutdown((sched.link if sched is not None else None, link), vehicle, tlog_w)
+    shutdown((sched.link if sched is not None else None, link), vehicle, tlog_w)
     if rrd is not None:
         _record(result, rrd)
     notify(observer, "on_finish", result)
     return result
-
-
-def _open(url: str, key: Any, tlog: Any, *, poke: bool, timeout: float = 10.0) -> Any:
-    """Open the link; ``poke``: ask for a HEARTBEAT at once (broadcast ``MAV_CMD_REQUEST_MESSAGE``)
-    instead of waiting up to a second for the embedded vehicle's next one."""
-    from .link import open_link
-
-    if not poke:
-        return open_link(url, signing_key=key, tlog=tlog, heartbeat_timeout=timeout)
-    link = open_link(url, signing_key=key, tlog=tlog, heartbeat_timeout=None)
-    try:
-        link.send(link.mav.command_long_encode(0, 0, 512, 0, 0, 0, 0, 0, 0, 0, 0))
-        if not link.wait_heartbeat(timeout):
-            hint = link.silence_hint()
-            raise LinkError(f"no heartbeat from {url} within {timeout:.1f} s" + (f" ({hint})" if hint else ""))
-        end = time.monotonic() + timeout
-        while link.system_status in (1, 2) and time.monotonic() < end:  # booting: ask again soon
-            time.sleep(0.02)
-            link.send(link.mav.command_long_encode(link.target_system, link.target_component, 512,
-                                                   0, 0, 0, 0, 0, 0, 0, 0))
-            link.wait("HEARTBEAT", timeout=0.1)
-    except BaseException:
-        link.close()
-        raise
-    return link
-
-
-def _reconnector(url: str, key: Any, tlog: Any = None) -> Callable[[], Any]:
-    """Reopen a stream link (TCP, serial) that closed; it writes on to the same ``tlog``
-    (a shared :class:`mission.link_io.Tlog`)."""
-    def reconnect() -> Any:   # ask for a heartbeat at once instead of waiting for the next one
-        try:
-            return _open(url, key, tlog, poke=True, timeout=1.0)
-        except OSError as exc:          # closed again at once (e.g. refused mid-cut)
-            raise LinkError(f"reconnect to {url}: {exc}") from None
-    return reconnect
-
-
-def _off_once(link: Any, actuator: Actuator) -> str:
-    from .command import switch_actuator
-
-    try:
-        return switch_actuator(link, actuator, False, timeout=0.5, retries=0).result.wire_name
-    except Exception as exc:  # noqa: BLE001 - Ctrl-C path: report, never raise
-        return type(exc).__name__
-
-
-def _shutdown(links: tuple, vehicle: Any, tlog: Any = None) -> None:
-    """Close every link the flight opened (the first and a reconnected one), the .tlog last."""
-    for link in dict.fromkeys(x for x in links if x is not None):
-        link.close()
-    if tlog is not None:
-        tlog.close()
-    if vehicle is not None:
-        vehicle.stop()
 
 
 def _record(result: FlightResult, rrd: Any) -> None:

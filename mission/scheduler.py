@@ -189,7 +189,7 @@ class Scheduler(StageBook):
         args = (f"{params[0]:g}, {params[1]:g}" if act.kind != "actuator"
                 else f"param{act.index}={params[act.index - 1]:g}")
         text = f"{command_name(cmd).replace('MAV_CMD_', '')}({args})"
-        link, t_start, sends, result = self.link, time.monotonic(), 0, MavResult.TIMEOUT
+        link, t_start = self.link, time.monotonic()
         self._wait_since, self._ack_wall = time.time(), None
         try:
             return self._command_wait(link, cmd, params, text, valid_seq, t_start)

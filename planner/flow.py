@@ -100,7 +100,6 @@ def flow_meta_game(graph: CostGraph, *, budget: int = 1, tol: float = 1e-9,
     heur = (graph.node_path(hedges), hedges, hval)
 
     E = graph.n_edges
-    oracle = graph.nominal_oracle
     # an upper bound on W_NE: what Algorithm 1's path concedes to its best attack
     hx = {e: 1.0 for e in hedges}
     ub = float(graph.nominal[list(hedges)].sum()) + attacker_best_response(

@@ -13,13 +13,11 @@ import os
 os.environ["MAVLINK20"] = "1"
 
 import math
-import time
 from contextlib import contextmanager
 
 import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
-from pymavlink import mavutil
 
 import test_vehicle
 from mission.vehicle import Vehicle
