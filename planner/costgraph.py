@@ -176,19 +176,16 @@ class CostGraph:
     @cached_property
     def reachable_from_source(self) -> np.ndarray:
         """bool (n,): nodes reachable from the source."""
-        return self._reach(self.arc_tail, self.arc_head, self.source, self._pattern_fn)
+        return self._reach(self.source, backwards=False)
 
     @cached_property
     def reaches_target(self) -> np.ndarray:
         """bool (n,): nodes from which the target is reachable."""
-        return self._reach(self.arc_head, self.arc_tail, self.target,
-                           lambda: self._pattern if not self.directed
-                           else self._pattern.T.tocsr())
+        return self._reach(self.target, backwards=True)
 
-    def _pattern_fn(self) -> sp.csr_array:
-        return self._pattern
-
-    def _reach(self, frm: np.ndarray, to: np.ndarray, root: int, pattern) -> np.ndarray:
+    def _reach(self, root: int, backwards: bool) -> np.ndarray:
+        """Nodes reached from ``root`` along the arcs (against them if ``backwards``)."""
+        frm, to = (self.arc_head, self.arc_tail) if backwards else (self.arc_tail, self.arc_head)
         mask = np.zeros(self.n_nodes, dtype=bool)
         if frm.size <= _SMALL_ARCS:        # plain BFS: no sparse matrix for small roadmaps
             adj: dict[int, list[int]] = {}
@@ -202,7 +199,8 @@ class CostGraph:
                         stack.append(v)
             mask[list(seen)] = True
             return mask
-        order = breadth_first_order(pattern(), root, directed=True, return_predecessors=False)
+        pat = self._pattern.T.tocsr() if backwards and self.directed else self._pattern
+        order = breadth_first_order(pat, root, directed=True, return_predecessors=False)
         mask[order] = True
         return mask
 

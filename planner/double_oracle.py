@@ -71,23 +71,20 @@ def double_oracle_meta_game(graph: CostGraph, *, budget: int = 1, tol: float = 1
     ----------
     Eq. (MGZS-sol); Algorithm 1 (seed).
     """
-    from .heuristic import _algorithm1
+    from .heuristic import heuristic_bound
 
     t0 = time.perf_counter()
     if int(max_rounds) < 1:
         raise MetaGameError(f"double oracle: max_rounds must be >= 1, got {max_rounds!r}")
     require_nonnegative_attacked(graph, "double-oracle")
     B, att = budget_semantics(graph, budget)
-    (hedges, _, hval), _ = _algorithm1(graph, budget)
-    heur = (graph.node_path(hedges), hedges, hval)
     m, delta = graph.nominal, graph.delta
     # Every restricted game contains Algorithm 1's path, so its value (and the restricted
     # best path length under the attacker's mix, which bounds each Dijkstra) is <= ub, what
     # that path concedes in the full game. A path beating ub under some mix has floor cost
     # sum min(m_e, w_e) <= ub: the oracle only needs the arcs of that ellipse (exact pruning).
-    gain0, a_seed = attacker_best_response(graph, {e: 1.0 for e in hedges}, B, att,
-                                           known=hedges)
-    ub = float(m[list(hedges)].sum()) + gain0
+    heur, ub, a_seed = heuristic_bound(graph, budget, B, att)
+    hedges = heur[1]
     oracle = ShortestPathOracle(graph, m, graph.ellipse_arcs(ub, att))
 
     paths: list[tuple[int, ...]] = []

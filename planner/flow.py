@@ -90,20 +90,15 @@ def flow_meta_game(graph: CostGraph, *, budget: int = 1, tol: float = 1e-9,
     ----------
     Eq. (MGZS-sol) via the edge-usage LP (Washburn & Wood 1995); Algorithm 1 for the heuristic.
     """
-    from .heuristic import _algorithm1
+    from .heuristic import heuristic_bound
 
     t0 = time.perf_counter()
     require_nonnegative_attacked(graph, "flow")
     B, att = budget_semantics(graph, budget)
     exact = att is not None
-    (hedges, _, hval), _ = _algorithm1(graph, budget)
-    heur = (graph.node_path(hedges), hedges, hval)
-
     E = graph.n_edges
     # an upper bound on W_NE: what Algorithm 1's path concedes to its best attack
-    hx = {e: 1.0 for e in hedges}
-    ub = float(graph.nominal[list(hedges)].sum()) + attacker_best_response(
-        graph, hx, B, att, known=hedges)[0]
+    heur, ub, _ = heuristic_bound(graph, budget, B, att)
     # every equilibrium path costs W_NE <= ub against the attacker's mix, hence its floor cost
     # sum min(m_e, w_e) is <= ub: arcs outside that "ellipse" are never used (exact pruning)
     arcs = graph.ellipse_arcs(ub, att if exact else None)

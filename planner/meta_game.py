@@ -118,7 +118,7 @@ def solve_meta_game(graph: CostGraph, *, solver: str = "auto", budget: int = 1,
         return algorithm1_meta_game(graph, budget=B)
     # auto
     t0 = time.perf_counter()
-    if not negative_delta(graph) and graph.nominal.min(initial=0.0) >= 0:
+    if not negative_delta(graph):             # (a CostGraph has every m_e >= 0)
         try:
             return parametric_meta_game(graph, budget=B, tol=tol)
         except SolverLimitError:

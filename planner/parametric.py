@@ -19,8 +19,8 @@ after the last run are both optimal duals of the flow problem; the convex combin
 ``mu_e = max(0, pi_v - pi_u - m_e)``, ``sum q = B`` and ``dist_{m + delta q}(s, t) = W_NE``. If the
 next augmenting path has unlimited capacity first, the optimum is ``t = 0`` (that path alone).
 
-The graph is pruned to the arcs of Algorithm 1's ellipse first (exact, see
-:meth:`CostGraph.ellipse_arcs`), and the result goes through the same flow decomposition, comb
+On large graphs the network holds only the arcs of Algorithm 1's ellipse (exact, see
+:meth:`CostGraph.candidate_arcs`), and the result goes through the same flow decomposition, comb
 decomposition and certified bounds as the flow LP (:func:`planner.flow.finish_flow`).
 
 References
@@ -36,14 +36,12 @@ from __future__ import annotations
 import time
 
 import numpy as np
-import scipy.sparse as sp
-from scipy.sparse.csgraph import dijkstra
 
 from .costgraph import CostGraph
 from .errors import MetaGameError, SolverLimitError
 from .flow import finish_flow
 from .meta_result import MetaGameResult, budget_semantics, require_nonnegative_attacked
-from .shortest_path import SMALL_NNZ, small_dijkstra
+from .shortest_path import SMALL_NNZ, CsrDijkstra
 
 __all__ = ["parametric_meta_game"]
 
@@ -171,10 +169,7 @@ class _Network:
         self.group_of = group_of.tolist()
         self.order_list = order.tolist()
         self.bounds = np.append(starts, skey.size).tolist()
-        self.small = self.keys.size <= SMALL_NNZ
-        self.lists = (indptr.tolist(), self.cols.astype(np.int32).tolist())
-        self.mat = None if self.small else sp.csr_matrix(
-            (np.zeros(self.keys.size), self.cols.astype(np.int32), indptr), shape=(n, n))
+        self.csr = CsrDijkstra(np.zeros(self.keys.size), self.cols, indptr, n)
         self.cap_eps = 1e-12 * max(1.0, float(np.max(cap1[np.isfinite(cap1)], initial=1.0)))
         self.cost_list = self.cost.tolist()
         self.cap_list = self.cap.tolist()
@@ -204,14 +199,9 @@ class _Network:
         prev = None              # (pi, slope) of the last segment
         d = g = 0.0
         for runs in range(1, limit + 1):
-            data = np.maximum(gcost + pi[self.rows] - pi[self.cols], 0.0)
+            np.maximum(gcost + pi[self.rows] - pi[self.cols], 0.0, out=self.csr.data)
             # stop at t: the potential update below caps every distance at dist(t)
-            if self.small:
-                dist, pred = small_dijkstra(data.tolist(), *self.lists, self.s, target=self.t)
-            else:
-                self.mat.data[:] = data
-                dist, pred = dijkstra(self.mat, directed=True, indices=self.s,
-                                      return_predecessors=True)
+            dist, pred = self.csr.run(self.s, target=self.t)
             dt = float(dist[self.t])
             if dt == _INF:
                 raise MetaGameError("parametric: the goal is not reachable in the residual "

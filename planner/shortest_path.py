@@ -32,30 +32,51 @@ from .errors import MetaGameError
 if TYPE_CHECKING:
     from .costgraph import CostGraph
 
-__all__ = ["ArcIndex", "ShortestPathOracle", "csr_dijkstra", "small_dijkstra", "SMALL_NNZ"]
+__all__ = ["ArcIndex", "ShortestPathOracle", "CsrDijkstra", "small_dijkstra", "SMALL_NNZ"]
 
 #: CSR matrices with at most this many entries use the pure-Python Dijkstra below: scipy's
 #: csgraph call costs ~30 us of input checks, more than the whole search on a small roadmap
 SMALL_NNZ = 400
 
 
-def csr_dijkstra(mat: sp.csr_matrix, source: int, limit: float = np.inf, target: int = -1
-                 ) -> tuple[np.ndarray, np.ndarray]:
-    """Single-source Dijkstra on a CSR matrix (weights ``>= 0``; explicit zeros are arcs).
+class CsrDijkstra:
+    """Single-source Dijkstra on one fixed CSR pattern whose weights change in place.
 
-    Same answer as ``scipy.sparse.csgraph.dijkstra(mat, indices=source,
-    return_predecessors=True, limit=limit)`` (predecessor -9999 where none): :func:`small_dijkstra`
-    on matrices with at most :data:`SMALL_NNZ` entries, scipy otherwise.
+    ``data`` (float64, one weight per entry; explicit zeros are arcs) is the buffer to patch;
+    :meth:`run` searches with :func:`small_dijkstra` when there are at most :data:`SMALL_NNZ`
+    entries and with scipy csgraph otherwise (same answer; predecessor -9999 where none).
 
     References
     ----------
     E. W. Dijkstra, "A note on two problems in connexion with graphs", Numer. Math. 1 (1959).
     """
-    if mat.nnz > SMALL_NNZ:
-        return dijkstra(mat, directed=True, indices=source, return_predecessors=True,
+
+    def __init__(self, data: np.ndarray, indices: np.ndarray, indptr: np.ndarray, n: int) -> None:
+        self.data = np.asarray(data, dtype=np.float64)
+        self.indices = np.asarray(indices, dtype=np.int32)
+        self.indptr = np.asarray(indptr, dtype=np.int32)
+        self.n = int(n)
+        self.small = self.data.size <= SMALL_NNZ
+        self._lists = (self.indptr.tolist(), self.indices.tolist()) if self.small else None
+        if not self.small:
+            _ = self.matrix
+
+    @cached_property
+    def matrix(self) -> sp.csr_matrix:
+        """The scipy CSR matrix, sharing :attr:`data` (built on first use for small ones)."""
+        m = sp.csr_matrix((self.data, self.indices, self.indptr), shape=(self.n, self.n),
+                          copy=False)
+        m.data = self.data                  # the very buffer callers patch
+        return m
+
+    def run(self, source: int, limit: float = np.inf, target: int = -1
+            ) -> tuple[np.ndarray, np.ndarray]:
+        """``(dist, pred)`` from ``source``; with ``target`` the search may stop once it is
+        settled (then unsettled distances are tentative, ``>=`` the target's)."""
+        if self.small:
+            return small_dijkstra(self.data.tolist(), *self._lists, source, limit, target)
+        return dijkstra(self.matrix, directed=True, indices=source, return_predecessors=True,
                         limit=limit)
-    return small_dijkstra(mat.data.tolist(), mat.indptr.tolist(), mat.indices.tolist(), source,
-                          limit, target)
 
 
 def small_dijkstra(data: list, indptr: list, indices: list, source: int,
@@ -174,7 +195,7 @@ class ArcIndex:
 
 
 class ShortestPathOracle:
-    """Single-source Dijkstra (scipy csgraph) on one CSR matrix built once.
+    """Single-source Dijkstra (:class:`CsrDijkstra`) on one CSR pattern built once.
 
     ``path(update_edges, update_weights)`` runs Dijkstra from the source with the base edge
     weights, except for the few edges given (their weights replaced), and returns the
@@ -187,21 +208,14 @@ class ShortestPathOracle:
         self.g = graph
         self.ix = graph.arc_index if arcs is None else ArcIndex(graph, arcs, compress=True)
         self.base = np.asarray(base, dtype=np.float64)
-        self.data, self.best = self.ix.group_min(self.base)   # patched in place per query
-        # small graphs: Python lists for small_dijkstra, no scipy matrix unless asked for
-        self._lists = (self.ix.indptr.tolist(), self.ix.indices.tolist()) \
-            if self.data.size <= SMALL_NNZ else None
-        if self._lists is None:
-            _ = self.mat
+        data, self.best = self.ix.group_min(self.base)
+        self.csr = CsrDijkstra(data, self.ix.indices, self.ix.indptr, self.ix.n)
+        self.data = self.csr.data           # shared buffer, patched in place per query
 
-    @cached_property
+    @property
     def mat(self) -> sp.csr_matrix:
         """The CSR matrix (sharing :attr:`data`, so in-place patches show)."""
-        n = self.ix.n
-        m = sp.csr_matrix((self.data, self.ix.indices, self.ix.indptr), shape=(n, n), copy=False)
-        if not np.shares_memory(m.data, self.data):
-            self.data = m.data
-        return m
+        return self.csr.matrix
 
     def path(self, edges: np.ndarray | None = None, weights: np.ndarray | None = None,
              limit: float = np.inf) -> tuple[float, tuple[int, ...]]:
@@ -256,7 +270,4 @@ class ShortestPathOracle:
         return d, path
 
     def _run(self, limit: float):
-        if self._lists is not None:
-            return small_dijkstra(self.data.tolist(), *self._lists, self.ix.source, limit)
-        return dijkstra(self.mat, directed=True, indices=self.ix.source,
-                        return_predecessors=True, limit=limit)
+        return self.csr.run(self.ix.source, limit)

@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.sparse.csgraph import dijkstra
 
-from planner.shortest_path import SMALL_NNZ, csr_dijkstra
+from planner.shortest_path import SMALL_NNZ, CsrDijkstra
 
 
 @settings(max_examples=80, deadline=None)
@@ -24,7 +24,7 @@ def test_small_dijkstra_equals_scipy(seed, n, density, zeros, limit):
     mat.data[:] = w[np.lexsort((v, u))]          # keep explicit zeros as arcs
     assert mat.nnz <= SMALL_NNZ
     src = int(rng.integers(0, n))
-    dist, pred = csr_dijkstra(mat, src, limit)
+    dist, pred = CsrDijkstra(mat.data, mat.indices, mat.indptr, n).run(src, limit)
     ref, rpred = dijkstra(mat, directed=True, indices=src, return_predecessors=True,
                           limit=limit)
     np.testing.assert_array_equal(dist, ref)
