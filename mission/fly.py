@@ -197,6 +197,11 @@ def fly(roadmap_or_path: Any, *, connect: str | None = None, seed: int | None = 
     pre_events: list[FlightEvent] = []
     upload_info: dict | None = None
 
+    def teardown() -> None:   # the GPS glitch off first (never left behind), then close all
+        if glitch is not None:
+            glitch.close()
+        shutdown((sched.link if sched is not None else None, link), vehicle, tlog_w)
+
     def early(kind: str, text: str = "") -> None:
         if sched is not None:
             sched.event(kind, text)
@@ -276,39 +281,33 @@ def fly(roadmap_or_path: Any, *, connect: str | None = None, seed: int | None = 
         if out.cm_on:
             sched.switch_off()
     except KeyboardInterrupt:
-        if glitch is not None:
-            glitch.close()
         ack = "no link"
         if sched is not None:
             ack = sched.switch_off(0.5)
             sched.event("INTERRUPTED", f"Ctrl-C: countermeasure off ({ack})")
         elif link is not None and mission is not None:
             ack = switch_off_once(link, mission.actuator)
+        teardown()
         result = _result(roadmap, route, sample, mission, sched, model, fa, vehicle, t0, seed,
                          attacker_seed, bake, end, link, connect, backend, upload_info, pre_events,
                          interrupted=True, glitch=glitch)
-        shutdown((sched.link if sched is not None else None, link), vehicle, tlog_w)
         flown = sum(1 for s in result.stages if not s.missed)
         raise FlightInterrupted(f"interrupted: countermeasure off ({ack}), {flown} of "
                                 f"{sum(int(roadmap.stages[e]) for e in sample.edges)} stages flown, "
                                 f"{'embedded vehicle stopped' if vehicle is not None else 'vehicle left flying'}",
                                 result) from None
     except BaseException:
-        if glitch is not None:  # never leave a GPS glitch behind
-            glitch.close()
         if sched is not None:  # best effort: never leave the countermeasure on
             try:
                 sched.switch_off(0.5)
             except Exception:  # noqa: BLE001 - the original error is the one to report
                 pass
-        shutdown((sched.link if sched is not None else None, link), vehicle, tlog_w)
+        teardown()
         raise
-    if glitch is not None:
-        glitch.close()
+    teardown()
     result = _result(roadmap, route, sample, mission, sched, model, fa, vehicle, t0, seed,
                      attacker_seed, bake, end, link, connect, backend, upload_info, pre_events,
                      glitch=glitch)
-    shutdown((sched.link if sched is not None else None, link), vehicle, tlog_w)
     if rrd is not None:
         _record(result, rrd)
     notify(observer, "on_finish", result)

@@ -22,11 +22,12 @@ from typing import Any
 
 from planner.errors import CommandError, LinkError
 
-__all__ = ["ParamValue", "read_param", "set_param", "MAV_PARAM_TYPE_REAL32", "MAV_PARAM_TYPE_INT32"]
+__all__ = ["ParamValue", "read_param", "set_param", "param_name", "MAV_PARAM_TYPE_REAL32",
+           "MAV_PARAM_TYPE_INT32", "PARAM_ID_LEN"]
 
 MAV_PARAM_TYPE_INT32 = 6
 MAV_PARAM_TYPE_REAL32 = 9
-_ID_LEN = 16
+PARAM_ID_LEN = 16
 
 
 @dataclass(frozen=True)
@@ -42,10 +43,11 @@ class ParamValue:
     seconds: float
 
 
-def _name(raw: Any) -> str:
+def param_name(raw: str | bytes) -> str:
+    """A ``param_id`` field (str or bytes, up to 16 characters) as a str without NULs."""
     if isinstance(raw, (bytes, bytearray)):
-        raw = raw.decode("ascii", "replace")
-    return str(raw).split("\x00", 1)[0]
+        raw = bytes(raw).split(b"\0", 1)[0].decode("ascii", errors="replace")
+    return raw.split("\0", 1)[0][:PARAM_ID_LEN]
 
 
 def _check(link: Any, name: str) -> bytes:
@@ -53,8 +55,8 @@ def _check(link: Any, name: str) -> bytes:
         raise LinkError(f"link {link.url} is closed")
     if not link.target_system:
         raise LinkError(f"no vehicle on {link.url} yet (no heartbeat)")
-    if not name or len(name) > _ID_LEN or not name.isascii():
-        raise CommandError(f"parameter name {name!r}: must be 1-{_ID_LEN} ASCII characters")
+    if not name or len(name) > PARAM_ID_LEN or not name.isascii():
+        raise CommandError(f"parameter name {name!r}: must be 1-{PARAM_ID_LEN} ASCII characters")
     return name.encode("ascii")
 
 
@@ -62,7 +64,7 @@ def _exchange(link: Any, name: str, send: Any, timeout: float, retries: int, wha
               ) -> ParamValue:
     t0 = time.perf_counter()
     attempts = 0
-    with link.subscribe({"PARAM_VALUE"}, lambda m: _name(m.param_id) == name) as sub:
+    with link.subscribe({"PARAM_VALUE"}, lambda m: param_name(m.param_id) == name) as sub:
         for _ in range(int(retries) + 1):
             send()
             attempts += 1

@@ -34,12 +34,17 @@ from planner.errors import CommandError, LinkError, MissionError
 
 from .param import read_param, set_param
 
-__all__ = ["PHYSICAL_ATTACKS", "GLITCH_PARAMS", "GlitchChange", "GpsGlitch", "parse_offset"]
+__all__ = ["PHYSICAL_ATTACKS", "GLITCH_NAMES", "LEGACY_GLITCH_NAMES", "GLITCH_PARAMS",
+           "GlitchChange", "GpsGlitch", "parse_offset"]
 
 #: what ``--physical-attack`` accepts
 PHYSICAL_ATTACKS = ("gps-glitch",)
-#: the (latitude, longitude) glitch parameters, newest ArduPilot naming first
-GLITCH_PARAMS = (("SIM_GPS1_GLTCH_X", "SIM_GPS1_GLTCH_Y"), ("SIM_GPS_GLITCH_X", "SIM_GPS_GLITCH_Y"))
+#: ArduPilot SITL's GPS glitch offsets (latitude deg, longitude deg, altitude m): 4.5 and later
+GLITCH_NAMES = ("SIM_GPS1_GLTCH_X", "SIM_GPS1_GLTCH_Y", "SIM_GPS1_GLTCH_Z")
+#: ... and before 4.5
+LEGACY_GLITCH_NAMES = ("SIM_GPS_GLITCH_X", "SIM_GPS_GLITCH_Y", "SIM_GPS_GLITCH_Z")
+#: the (latitude, longitude) glitch parameters a flight writes, newest naming first
+GLITCH_PARAMS = (GLITCH_NAMES[:2], LEGACY_GLITCH_NAMES[:2])
 _M_PER_DEG = math.pi / 180.0 * 6378137.0          # WGS84 equatorial: metres per degree of latitude
 _OFF_KINDS = frozenset({"DETECTED", "STOP", "COMPLETE", "INCOMPLETE", "TIMEOUT", "INTERRUPTED"})
 

@@ -46,7 +46,7 @@ from .command import command_name
 from .flight import FlightEvent, StageDecision, notify
 from .items import NAV_LOITER_UNLIM
 from .results import MavResult, mav_result
-from .scheduler_stages import ScheduleOutcome, StageBook
+from .scheduler_stages import ScheduleOutcome, StageBook, noticed_silence
 from .stage_plan import decide, draw_uniforms, stage_keys
 
 __all__ = ["Scheduler", "ScheduleOutcome"]
@@ -153,9 +153,9 @@ class Scheduler(StageBook):
         t = time.time()
         a, self._wall_rx = self._wall_rx, t
         self._last_rx = time.monotonic()
-        if a is not None and t - a > self.silence and self.lost_at is None:
-            tau = max(a + self.silence, self._free_since)
-            if tau < (self._wait_since if self._wait_since is not None else t):
+        if self.lost_at is None:
+            tau = noticed_silence(a, t, self.silence, self._free_since, self._wait_since)
+            if tau is not None:
                 self._gap = (a, t, tau)
         mtype = msg.get_type()
         if mtype == "MISSION_CURRENT":

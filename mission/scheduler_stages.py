@@ -26,7 +26,7 @@ if TYPE_CHECKING:
 else:
     _Base = object
 
-__all__ = ["ScheduleOutcome", "StageBook", "OFF_LEG_NOTE"]
+__all__ = ["ScheduleOutcome", "StageBook", "OFF_LEG_NOTE", "noticed_silence"]
 
 #: A stage decided farther than this (m) from its leg gets a note (position cross-check).
 OFF_LEG_NOTE = 50.0
@@ -53,6 +53,21 @@ class ScheduleOutcome:
 
 #: MISSION_CURRENT.mission_state of a finished mission (MAVLink MISSION_STATE_COMPLETED).
 MISSION_COMPLETE = 5
+
+
+def noticed_silence(last: float | None, now: float, silence: float, free_since: float,
+                    wait_since: float | None) -> float | None:
+    """When the scheduler noticed a silence from ``last`` to ``now`` (message arrivals), or None.
+
+    A gap over ``silence`` s is a link loss if the scheduler could see it: it notices at
+    ``tau = max(last + silence, free_since)`` (the end of its last ACK wait), unless it was in
+    an ACK wait (since ``wait_since``) from before ``tau`` until ``now``. The live scheduler and
+    the .tlog reconstruction apply this same rule on the same clock.
+    """
+    if last is None or now - last <= silence:
+        return None
+    tau = max(last + silence, free_since)
+    return tau if tau < (wait_since if wait_since is not None else now) else None
 
 
 class ProgressRules:
@@ -198,9 +213,8 @@ class StageBook(ProgressRules, _Base):
         else:
             self.cm_on = dec.defend
         self._apply_flags(idx)
-        hook = getattr(self, "stage_hook", None)
-        if hook is not None and self.live:
-            for kind, seq in hook(self.decisions[idx], self.cm_on is True):
+        if self.stage_hook is not None and self.live:
+            for kind, seq in self.stage_hook(self.decisions[idx], self.cm_on is True):
                 self._on_report(kind, seq)
 
     def _on_stop(self, idx: int) -> None:

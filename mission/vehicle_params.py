@@ -35,26 +35,18 @@ import math
 import struct
 from typing import TYPE_CHECKING, Any
 
+from mission.param import MAV_PARAM_TYPE_REAL32, param_name
+from mission.physical_attack import GLITCH_NAMES, LEGACY_GLITCH_NAMES
+
 if TYPE_CHECKING:
     from mission.vehicle import Vehicle
 
-MAV_PARAM_TYPE_REAL32 = 9
-PARAM_ID_LEN = 16
-GLITCH_NAMES = ("SIM_GPS1_GLTCH_X", "SIM_GPS1_GLTCH_Y", "SIM_GPS1_GLTCH_Z")
-LEGACY_GLITCH_NAMES = ("SIM_GPS_GLITCH_X", "SIM_GPS_GLITCH_Y", "SIM_GPS_GLITCH_Z")
 _ALT_LIMIT = 2.0e6  # m: GLOBAL_POSITION_INT alt (mm) must fit an int32
 
 
 def float32(value: float) -> float:
     """``value`` rounded to the nearest float32 (what a ``PARAM_VALUE`` can carry)."""
     return struct.unpack("<f", struct.pack("<f", float(value)))[0]
-
-
-def param_name(raw: str | bytes) -> str:
-    """A ``param_id`` field (str or bytes, up to 16 characters) as a str without NULs."""
-    if isinstance(raw, (bytes, bytearray)):
-        raw = bytes(raw).split(b"\0", 1)[0].decode("ascii", errors="replace")
-    return raw.split("\0", 1)[0][:PARAM_ID_LEN]
 
 
 def param_table(autopilot: str, *, speedup: float = 1.0, cruise_speed: float = 10.0,

@@ -24,7 +24,7 @@ import numpy as np
 
 from mission.flight import FlightEvent, StageDecision
 from mission.items import NAV_LOITER_UNLIM
-from mission.scheduler_stages import ProgressRules
+from mission.scheduler_stages import ProgressRules, noticed_silence
 
 from .tlog_mission import SWITCH_COMMANDS, Command, ack_name, off_leg
 
@@ -316,10 +316,9 @@ class StageRebuilder(ProgressRules):
         """Link check at each arrival: a silence longer than ``silence`` counts as a loss only
         if the scheduler could see it, i.e. was not waiting for an ACK all along."""
         a, self.last_rx = self.last_rx, t
-        if a is None or t - a <= self.silence:
-            return
-        tau = max(a + self.silence, self.free_since)       # when it would have noticed
-        if tau >= (self.wait_start if self.backlog is not None else t):
+        tau = noticed_silence(a, t, self.silence, self.free_since,
+                              self.wait_start if self.backlog is not None else None)
+        if tau is None:
             return
         self.link_losses.append([a, t])
         self.event("LINK_LOST", f"no message from the vehicle for {tau - a:.1f} s", t=tau)
