@@ -75,8 +75,8 @@ class ProgressRules:
     tlog reconstruction (``replay.tlog_stages``), so a rebuilt record follows the same rules.
 
     Uses the host's ``index_of``, ``next_idx``, ``loss_since_mc``, ``last_seq``, ``armed_seen``,
-    ``mission``, ``keys``, ``seq_of``, ``decisions`` and its ``_start``, ``_close``,
-    ``_new_decision``, ``_apply_flags``, ``event``, ``_start_end``, ``_finish``.
+    ``ended``, ``flags``, ``mission``, ``keys``, ``seq_of``, ``decisions`` and its ``_start``,
+    ``_close``, ``_miss``, ``_new_decision``, ``event``, ``_start_end``, ``_finish``.
     """
 
     def _edge_game(self, p: int):
@@ -85,6 +85,35 @@ class ProgressRules:
 
     def _on_stop(self, idx: int) -> None:
         """Hook: the edge-game stopped (L detections) during stage ``idx``."""
+
+    def _flaggable(self, idx: int) -> bool:
+        """Hook: may a report be applied to stage ``idx`` now (else when the stage opens)."""
+        return True
+
+    def _on_report(self, kind: str, seq: int) -> None:
+        """An ATTACK / DETECTED report about item ``seq`` (kept per seq; applied to its stage
+        if that has opened)."""
+        flag = "attack" if kind == "ATTACK" else "detected"
+        if flag in self.flags[seq]:
+            return
+        self.flags[seq].add(flag)
+        idx = self.index_of.get(seq)
+        self.event("ATTACK" if flag == "attack" else "DETECTED", f"{kind} seq={seq}", seq, idx)
+        if idx is not None and idx in self.decisions and self._flaggable(idx):
+            self._flag(idx, flag)
+
+    def _close_path(self) -> bool:
+        """The end action started: close the open stage, mark the unseen ones missed; False if
+        that happened already."""
+        if self.ended:
+            return False
+        self.ended = True
+        if self.open_idx is not None:
+            self._close(self.open_idx)
+        for j in range(self.next_idx, len(self.keys)):
+            self._miss(j)
+        self.next_idx = len(self.keys)
+        return True
 
     def _apply_flags(self, idx: int) -> None:
         for flag in sorted(self.flags.get(self.seq_of[idx], ())):
@@ -251,25 +280,10 @@ class StageBook(ProgressRules, _Base):
         S = stage_costs(self.rm, self.mission.edges[p])
         return float(S[k - 1][nominal_cell(game, S.shape[1:])])
 
-    def _on_report(self, kind: str, seq: int) -> None:
-        flag = "attack" if kind == "ATTACK" else "detected"
-        if flag in self.flags[seq]:
-            return
-        self.flags[seq].add(flag)
-        idx = self.index_of.get(seq)
-        self.event("ATTACK" if flag == "attack" else "DETECTED", f"{kind} seq={seq}", seq, idx)
-        if idx is not None and idx in self.decisions:
-            self._flag(idx, flag)
     def _start_end(self) -> None:
         """The end action started: close the path's stages (unseen ones missed), countermeasure off."""
-        if self.ended:
+        if not self._close_path():
             return
-        self.ended = True
-        if self.open_idx is not None:
-            self._close(self.open_idx)
-        for j in range(self.next_idx, len(self.keys)):
-            self._miss(j)
-        self.next_idx = len(self.keys)
         if self.live and self.cm_on is not False:
             text, ack, _, _ = self._command(False)
             self.event("END_OFF", f"{text} {ack}: countermeasure off for the end action")

@@ -165,14 +165,8 @@ class StageRebuilder(ProgressRules):
             self.open_idx = None
 
     def _start_end(self) -> None:
-        if self.ended:
+        if not self._close_path():
             return
-        self.ended = True
-        if self.open_idx is not None:
-            self._close(self.open_idx)
-        for j in range(self.next_idx, len(self.keys)):
-            self._miss(j)
-        self.next_idx = len(self.keys)
         if self.live and self.cm_on is not False:    # the scheduler switches it off now
             self.end_off, self._end_at = "pending", len(self.events)
 
@@ -298,7 +292,7 @@ class StageRebuilder(ProgressRules):
         elif mtype == "STATUSTEXT":
             hit = _REPORT.match(msg.text or "")
             if hit:
-                self._report(hit.group(1), int(hit.group(2)))
+                self._on_report(hit.group(1), int(hit.group(2)))
             else:
                 self.event("STATUSTEXT", msg.text)
         elif mtype == "NAMED_VALUE_INT":
@@ -306,7 +300,7 @@ class StageRebuilder(ProgressRules):
                 msg.name.decode(errors="replace").rstrip("\x00")
             kind = {"ATTACK": "ATTACK", "DETECT": "DETECTED"}.get(name)
             if kind is not None:
-                self._report(kind, int(msg.value))
+                self._on_report(kind, int(msg.value))
         elif mtype == "HEARTBEAT":
             self._on_heartbeat(bool(msg.base_mode & _ARMED))
         elif mtype == "COMMAND_ACK":
@@ -335,15 +329,8 @@ class StageRebuilder(ProgressRules):
             self._finish(True, "loitering at the goal" if loiter else
                          f"{self.mission.end} complete")
 
-    def _report(self, kind: str, seq: int) -> None:
-        flag = "attack" if kind == "ATTACK" else "detected"
-        if flag in self.flags[seq]:
-            return
-        self.flags[seq].add(flag)
-        idx = self.index_of.get(seq)
-        self.event("ATTACK" if flag == "attack" else "DETECTED", f"{kind} seq={seq}", seq, idx)
-        if idx is not None and idx in self.decisions and idx not in self.deferred:
-            self._flag(idx, flag)
+    def _flaggable(self, idx: int) -> bool:
+        return idx not in self.deferred        # the GCS reads it after the command's ACK
 
     # -------------------------------------------------------------------------- outcome
     def finish(self, t_end: float) -> list[StageDecision]:
