@@ -8,12 +8,10 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-import rerun as rr
 
 from .blueprint import flight_blueprint
-from .errors import ReplayError
-from .recorder import RecordingSetup, check_output, new_stream
-from .viewer import ViewerProcess, spawn_viewer
+from .recorder import RecordingSetup, attach
+from .viewer import ViewerProcess
 
 __all__ = ["flight_only_setup", "summary_text"]
 
@@ -40,18 +38,4 @@ def flight_only_setup(rrd: Any, spawn: bool, viewer: ViewerProcess | None,
     """A recording stream with sinks for a flight without a roadmap (no plan content)."""
     lat = np.asarray([it.lat for it in mission.items if it.x or it.y] if mission else [])
     lon = np.asarray([it.lon for it in mission.items if it.x or it.y] if mission else [])
-    blueprint = flight_blueprint(lat, lon)
-    stream = new_stream()
-    path = check_output(rrd)
-    spawned = spawn and viewer is None
-    if spawned:
-        viewer = spawn_viewer()
-    sinks = ([rr.FileSink(path)] if path else []) + ([rr.GrpcSink(viewer.url)] if viewer else [])
-    try:
-        stream.set_sinks(*sinks, default_blueprint=blueprint)
-    except Exception as exc:
-        if spawned:
-            viewer.stop()
-        raise ReplayError(f"{path or viewer.url}: cannot attach the recording: "
-                          f"{' '.join(str(exc).split())[:200]}") from None
-    return RecordingSetup(stream=stream, rrd=path, viewer=viewer, policy_edges=())
+    return attach(flight_blueprint(lat, lon), rrd=rrd, spawn=spawn, viewer=viewer)

@@ -17,6 +17,7 @@ import time
 import uuid
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import rerun as rr
@@ -26,7 +27,7 @@ from .blueprint import build_blueprint
 from .errors import ReplayError
 from .viewer import ViewerProcess, spawn_viewer
 
-__all__ = ["PlanRecording", "RecordingSetup", "record_plan", "recording_for", "log_plan",
+__all__ = ["PlanRecording", "RecordingSetup", "record_plan", "recording_for", "attach", "log_plan",
            "policy_edges", "MAX_POLICY_EDGES", "MAX_LABELS"]
 
 MAX_POLICY_EDGES = 2000   # above this many edges, policies only for used/attacked edges
@@ -147,16 +148,26 @@ def recording_for(route, *, rrd: str | os.PathLike | None = None, spawn: bool = 
     """
     edges = policy_edges(route, max_edges=max_policy_edges)
     blueprint = build_blueprint(route, policy_edges=edges, flight_panels=flight_panels)
+    return attach(blueprint, rrd=rrd, spawn=spawn, viewer=viewer, policy_edges=edges)
+
+
+def attach(blueprint: Any, *, rrd: str | os.PathLike | None = None, spawn: bool = False,
+           viewer: ViewerProcess | None = None, policy_edges: tuple = ()) -> RecordingSetup:
+    """A new stream with its sinks (the .rrd file, the given or a spawned viewer) and
+    ``blueprint`` attached; a viewer spawned here is stopped again if attaching fails.
+
+    Raises
+    ------
+    ReplayError
+        The file cannot be written, rerun logging is disabled, or the sinks cannot be attached.
+    """
     stream = new_stream()
-    sinks = []
     path = check_output(rrd)
     spawned = spawn and viewer is None
     if spawned:
         viewer = spawn_viewer()
-    if path is not None:
-        sinks.append(rr.FileSink(path))
-    if viewer is not None:
-        sinks.append(rr.GrpcSink(viewer.url))
+    sinks = ([rr.FileSink(path)] if path is not None else []) + \
+        ([rr.GrpcSink(viewer.url)] if viewer is not None else [])
     if sinks:
         try:
             stream.set_sinks(*sinks, default_blueprint=blueprint)
@@ -165,7 +176,7 @@ def recording_for(route, *, rrd: str | os.PathLike | None = None, spawn: bool = 
                 viewer.stop()
             raise ReplayError(f"{path or viewer.url}: cannot attach the recording: "
                               f"{' '.join(str(exc).split())[:200]}") from None
-    return RecordingSetup(stream=stream, rrd=path, viewer=viewer, policy_edges=edges)
+    return RecordingSetup(stream=stream, rrd=path, viewer=viewer, policy_edges=policy_edges)
 
 
 def record_plan(route, *, rrd: str | os.PathLike | None = None, spawn: bool = False,
