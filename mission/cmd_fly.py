@@ -42,7 +42,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                        description="Plan ROADMAP, draw the path to fly, upload it, arm, take off, "
                        "start the mission and switch the countermeasure stage by stage by the "
                        "edge-game equilibrium (Eq. V_k - lvl1). Without --connect the embedded "
-                       "simulated vehicle is started, with an equilibrium attacker.")
+                       "simulated vehicle is started, with an equilibrium attacker on its attack "
+                       "hook; with --connect and --attack-edge, --attack-policy or "
+                       "--physical-attack the same attacker plays on the ground-station side "
+                       "(detection = countermeasure on while attacked).")
     f.add_argument("roadmap", metavar="ROADMAP", help="roadmap file (JSON, see missions/)")
     f.add_argument("--connect", metavar="URL", default=None,
                    help="vehicle URL (udpin:H:P, tcp:H:P, udp://:P, ...); default: start the "
@@ -72,6 +75,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     f.add_argument("--actuator", default=None, metavar="SPEC",
                    help="countermeasure: relay:N | servo:CH:ON_PWM:OFF_PWM | actuator:N "
                    "(default relay:0, PX4 actuator:1)")
+    f.add_argument("--configure-output", type=int, default=None, metavar="N",
+                   help="PX4: map output N to the actuator set (PWM_MAIN_FUNCN = Offboard "
+                   "Actuator Set) for the sortie, restored at the end, so SERVO_OUTPUT_RAW "
+                   "confirms each switch")
     f.add_argument("--autopilot", choices=("ardupilot", "px4"), default="ardupilot",
                    help="personality of the embedded vehicle")
     f.add_argument("--solver", choices=SOLVERS, default="auto", help="meta-game solver")
@@ -104,7 +111,8 @@ class PrintObserver:
 
     _SHOW = {"ATTACK", "DETECTED", "STOP", "MISSED", "LINK_LOST", "LINK_RESTORED", "RECONNECTED",
              "COMMAND_FAILED", "UPLOADED", "MISSION_START", "INTERRUPTED", "INCOMPLETE",
-             "PHYSICAL_ATTACK"}
+             "PHYSICAL_ATTACK", "UNCONFIRMED", "STREAM_WARNING", "OUTPUT_CONFIGURED",
+             "OUTPUT_RESTORE_FAILED"}
 
     def __init__(self, stream: Any = None):
         self.stream = stream or sys.stdout
@@ -127,6 +135,8 @@ class PrintObserver:
         u, v = d.edge_nodes
         what = "missed" if d.missed else ("stopped" if d.stopped else ("defend" if d.defend else "off"))
         extra = f" [{d.note}]" if d.note else ""
+        if d.confirmed and math.isfinite(d.switch_latency):
+            extra = f", output reported after {1000 * d.switch_latency:.0f} ms" + extra
         self._print(f"  stage {u}-{v} {d.stage}: P(defend) {d.defend_probability:.3f} draw "
                     f"{d.draw:.3f} -> {what:<7} {d.command or '-'} {d.ack or ''}; attack "
                     f"{'yes' if d.attack else 'no'}, detected {'yes' if d.detected else 'no'}, "
@@ -138,6 +148,20 @@ class PrintObserver:
 
     def on_finish(self, result: Any) -> None:
         pass
+
+
+def switch_summary(stages: Any) -> str:
+    """One line: how many stage switches the vehicle's own output report confirmed, and the
+    measured latency (stage start -> output reported)."""
+    live = [d for d in stages if d.confirmed is not None]
+    if not live:
+        return "switches: no output report from the vehicle (not confirmed)"
+    lat = sorted(d.switch_latency * 1000 for d in live if d.confirmed and math.isfinite(d.switch_latency))
+    text = (f"switches confirmed by the vehicle: {sum(bool(d.confirmed) for d in live)} of "
+            f"{len(live)} stages")
+    if lat:
+        text += f", latency p50 {lat[len(lat) // 2]:.0f} ms, max {lat[-1]:.0f} ms"
+    return text
 
 
 def render_flight(r: Any) -> str:
@@ -154,6 +178,7 @@ def render_flight(r: Any) -> str:
                                             if r.attack_set else ""),
              f"  seeds: --seed {r.seed}" + (f" --attacker-seed {r.attacker_seed}"
                                            if r.attacker_seed is not None else "")]
+    lines.append("  " + switch_summary(r.stages))
     for (u, v), c in zip(r._edge_nodes(), r.edge_costs):
         lines.append(f"  edge {u}-{v}: cost {c:g}")
     if r.missed:
@@ -175,10 +200,10 @@ def run_fly(args: argparse.Namespace) -> int:
 
     parser = args._parser
     if args.connect is not None:
-        for opt, val in (("--speedup", args.speedup), ("--attack-edge", args.attack_edge),
-                         ("--attack-policy", args.attack_policy)):
-            if val is not None:
-                parser.error(f"{opt} applies to the embedded vehicle only (no --connect)")
+        if args.speedup is not None:   # the attacker options play on the GCS side there
+            parser.error("--speedup applies to the embedded vehicle only (no --connect)")
+    if args.configure_output is not None and args.configure_output < 1:
+        parser.error(f"--configure-output must be an output channel >= 1, got {args.configure_output}")
     if args.speedup is not None and not args.speedup > 0:
         parser.error(f"--speedup must be > 0, got {args.speedup}")
     observers = [] if args.json else [PrintObserver()]
@@ -205,7 +230,7 @@ def run_fly(args: argparse.Namespace) -> int:
                      attack_edge=args.attack_edge, attack_policy=args.attack_policy,
                      physical_attack=args.physical_attack, glitch_offset=args.glitch_offset,
                      actuator=args.actuator, autopilot=args.autopilot, solver=args.solver,
-                     timeout=args.timeout, route=route)
+                     timeout=args.timeout, route=route, configure_output=args.configure_output)
     except FlightInterrupted as exc:
         if recorder is not None:
             recorder.close()

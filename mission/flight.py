@@ -78,6 +78,11 @@ class StageDecision:
     detected : the vehicle reported a detection (DETECTED) on this leg.
     cost : S^k entry incurred (field accounting; see the module docstring).
     note : anything unusual (one line).
+    confirmed : the vehicle's own report of the output (RELAY_STATUS, SERVO_OUTPUT_RAW,
+        ACTUATOR_OUTPUT_STATUS; :mod:`mission.output_watch`) showed the commanded state during
+        the stage (True), never did (False: flagged), or nothing reports the output (None).
+    switch_latency : measured wall seconds from the stage's start (the decision) to the first
+        report showing the commanded state; NaN when not confirmed.
     """
 
     path_index: int
@@ -108,6 +113,8 @@ class StageDecision:
     detected: bool = False
     cost: float = math.nan
     note: str = ""
+    confirmed: bool | None = None
+    switch_latency: float = math.nan
 
     @property
     def missed(self) -> bool:

@@ -36,7 +36,8 @@ from .flight import Fanout, FlightEvent, FlightResult, notify
 from .flight_attack import attacker_model
 from .items import (AUTOPILOT_ARDUPILOT, AUTOPILOT_PX4, Actuator, build_mission,
                     default_actuator, parse_actuator)
-from .link_session import open_vehicle_link, reconnector, shutdown, switch_off_once
+from .link_session import (open_vehicle_link, prepare_telemetry, reconnector, shutdown,
+                           switch_off_once)
 from .physical_attack import PHYSICAL_ATTACKS, GpsGlitch, parse_offset
 from .scheduler import Scheduler
 from .stage_plan import bake_decisions, draw_uniforms, expected_field_cost
@@ -75,12 +76,12 @@ def _start_flight(link: Any, mission: Any, event: Callable[[str, str], None]) ->
 
     if link.autopilot == AUTOPILOT_ARDUPILOT:
         set_mode(link, "GUIDED")
-        arm(link, retry_interval=0.25)
+        arm(link, retry_interval=0.25, prearm_timeout=90.0)  # EKF: ~40 s after boot
         takeoff(link, mission.altitude)
         event("TAKEOFF", f"to {mission.altitude:g} m")
         set_mode(link, "AUTO")
     else:
-        arm(link, retry_interval=0.25)
+        arm(link, retry_interval=0.25, prearm_timeout=90.0)
         mission_start(link)
     event("MISSION_START", link.autopilot_name)
 
@@ -95,7 +96,8 @@ def fly(roadmap_or_path: Any, *, connect: str | None = None, seed: int | None = 
         route: Any = None, timeout: float | None = None, silence: float = 2.0,
         command_timeout: float = 0.3, command_retries: int = 3, release: bool = True,
         via: Callable[[Any], str] | None = None, vehicle_options: dict | None = None,
-        physical_attack: str | None = None, glitch_offset: Any = (30.0, 30.0)) -> FlightResult:
+        physical_attack: str | None = None, glitch_offset: Any = (30.0, 30.0),
+        configure_output: int | None = None) -> FlightResult:
     """Fly one sortie of the secure mixed route with the live countermeasure scheduler.
 
     Parameters
@@ -131,6 +133,13 @@ def fly(roadmap_or_path: Any, *, connect: str | None = None, seed: int | None = 
     command_timeout, command_retries, release : scheduler options (:class:`Scheduler`)
     via : tests: callable(vehicle) -> URL to reach the embedded vehicle (e.g. a loss proxy)
     vehicle_options : extra :class:`mission.vehicle.Vehicle` options (boot_seconds, ...)
+    configure_output : PX4: map output channel N to the actuator set ("Offboard Actuator Set
+        i", ``PWM_MAIN_FUNCN``) for the sortie and restore it at the end, so the vehicle's
+        SERVO_OUTPUT_RAW can confirm each switch (:mod:`mission.output_config`)
+
+    Telemetry: after connecting, the streams the scheduler reads are asked for and checked
+    (:func:`mission.link_session.prepare_telemetry`: ArduPilot sends none unasked); every
+    interval changed is set back to the default at the end, also on errors and Ctrl-C.
 
     Returns
     -------
@@ -192,7 +201,7 @@ def fly(roadmap_or_path: Any, *, connect: str | None = None, seed: int | None = 
         return build_mission(roadmap, sample, end=end, actuator=a, bake=baked,
                              home_item=ap_id != AUTOPILOT_PX4, autopilot=ap_id)
 
-    vehicle = fa = link = sched = glitch = tlog_w = None
+    vehicle = fa = link = sched = glitch = tlog_w = streams = out_change = None
     mission = None
     pre_events: list[FlightEvent] = []
     upload_info: dict | None = None
@@ -200,6 +209,13 @@ def fly(roadmap_or_path: Any, *, connect: str | None = None, seed: int | None = 
     def teardown() -> None:   # the GPS glitch off first (never left behind), then close all
         if glitch is not None:
             glitch.close()
+        now_link = sched.link if sched is not None else link
+        if out_change is not None and now_link is not None:
+            why = out_change.restore(now_link)
+            if why:
+                early("OUTPUT_RESTORE_FAILED", why)
+        if streams is not None:
+            streams.restore(now_link)
         shutdown((sched.link if sched is not None else None, link), vehicle, tlog_w)
 
     def early(kind: str, text: str = "") -> None:
@@ -247,6 +263,17 @@ def fly(roadmap_or_path: Any, *, connect: str | None = None, seed: int | None = 
         link.wait_ready(30.0)
         if mission is None:
             mission = build(link.autopilot)
+        streams, watch, out_change, notes = prepare_telemetry(link, mission.actuator,
+                                                              configure_output=configure_output)
+        told = [("STREAMS", ", ".join(f"{s.name} {s.rate_hz:g} Hz ({s.method} {s.ack})"
+                                      for s in streams.streams))]
+        if out_change is not None:
+            told.append(("OUTPUT_CONFIGURED", f"{out_change.name} = {out_change.value:g} (was "
+                         f"{out_change.previous:g}; restored at the end)"))
+        told += [("STREAM_WARNING", note) for note in notes]
+        if backend == "mavsdk":             # the observer has its plan already
+            for kind, text in told:
+                early(kind, text)
         if physical_attack is not None:  # before the upload: a refusal leaves the vehicle as it was
             glitch = GpsGlitch(lambda: sched.link if sched is not None else link, *offset,
                                latitude=float(mission.home[0]), t0=t0)
@@ -256,13 +283,16 @@ def fly(roadmap_or_path: Any, *, connect: str | None = None, seed: int | None = 
             observer = Fanout([o for o in (observer, glitch) if o is not None])
         if backend == "pymavlink":
             notify(observer, "on_plan", route, sample, mission)
+            for kind, text in told:       # after on_plan: a live recorder logs from its plan on
+                early(kind, text)
             from .transfer import upload
 
             up = upload(link, mission, verify=True)
         upload_info = {"items": up.items, "verified": up.verified, "seconds": up.seconds,
                        "backend": up.backend, "message": up.message}
         early("UPLOADED", up.message)
-        reconnect = reconnector(url, key, tlog_w) if link.url.kind in ("tcp", "serial") else None
+        reconnect = (reconnector(url, key, tlog_w, streams.specs)
+                     if link.url.kind in ("tcp", "serial") else None)
         hook = None
         if gcs_attacker:
             from .flight_attack import FlightAttacker
@@ -274,7 +304,8 @@ def fly(roadmap_or_path: Any, *, connect: str | None = None, seed: int | None = 
                           observer=observer, t0=t0, stage_hook=hook, command_timeout=command_timeout,
                           command_retries=command_retries, silence=silence, release=release,
                           reconnect=reconnect, clock_rate=speedup if connect is None else 1.0,
-                          vehicle_events=(lambda: vehicle.event_log) if vehicle is not None else None)
+                          vehicle_events=(lambda: vehicle.event_log) if vehicle is not None else None,
+                          watch=watch)
         sched.events[:0] = pre_events
         _start_flight(link, mission, early)
         out = sched.run(timeout=timeout)

@@ -14,7 +14,7 @@ from planner.errors import LinkError
 
 from .items import Actuator
 
-__all__ = ["open_vehicle_link", "reconnector", "switch_off_once", "shutdown"]
+__all__ = ["open_vehicle_link", "reconnector", "switch_off_once", "shutdown", "prepare_telemetry"]
 
 
 def open_vehicle_link(url: str, key: Any, tlog: Any, *, poke: bool, timeout: float = 10.0) -> Any:
@@ -42,14 +42,25 @@ def open_vehicle_link(url: str, key: Any, tlog: Any, *, poke: bool, timeout: flo
     return link
 
 
-def reconnector(url: str, key: Any, tlog: Any = None) -> Callable[[], Any]:
+def reconnector(url: str, key: Any, tlog: Any = None, streams: Any = None) -> Callable[[], Any]:
     """Reopen a stream link (TCP, serial) that closed; it writes on to the same ``tlog``
-    (a shared :class:`mission.link_io.Tlog`)."""
+    (a shared :class:`mission.link_io.Tlog`) and asks again for the ``streams`` (the
+    :class:`~mission.link_streams.StreamSpec` list of the first link: a vehicle that does not
+    stream unasked, as ArduPilot, needs it on every new connection)."""
     def reconnect() -> Any:   # ask for a heartbeat at once instead of waiting for the next one
+        from .link_streams import request_streams
+
         try:
-            return open_vehicle_link(url, key, tlog, poke=True, timeout=1.0)
+            link = open_vehicle_link(url, key, tlog, poke=True, timeout=1.0)
         except OSError as exc:          # closed again at once (e.g. refused mid-cut)
             raise LinkError(f"reconnect to {url}: {exc}") from None
+        if streams:
+            try:
+                request_streams(link, streams, ack_timeout=0.3, retries=1, arrival_timeout=1.0)
+            except BaseException:
+                link.close()
+                raise
+        return link
     return reconnect
 
 
@@ -72,3 +83,47 @@ def shutdown(links: tuple, vehicle: Any, tlog: Any = None) -> None:
         tlog.close()
     if vehicle is not None:
         vehicle.stop()
+
+
+def prepare_telemetry(link: Any, actuator: Any, *, configure_output: int | None = None,
+                      arrival_timeout: float = 3.0) -> tuple:
+    """What a sortie needs from the vehicle before the upload: the countermeasure's output
+    report (PX4: the channel mapped to the actuator set, mapped now with ``configure_output``;
+    :mod:`mission.output_config`) and the telemetry streams the scheduler reads, checked to
+    arrive (:func:`mission.link_streams.request_streams`).
+
+    Returns
+    -------
+    (StreamReport, OutputWatch, OutputChange or None, notes: list of one-line warnings)
+    """
+    from .link_streams import flight_streams, request_streams
+    from .output_config import configure_output as map_output, find_output_channel
+    from .output_watch import OutputWatch
+
+    notes: list[str] = []
+    change, channel = None, None
+    if actuator.kind == "actuator":
+        if configure_output is not None:
+            change = map_output(link, actuator, configure_output)
+            channel = int(configure_output)
+        else:
+            channel = find_output_channel(link, actuator)
+            if channel is None:
+                notes.append(f"no output is mapped to Offboard Actuator Set {actuator.index} "
+                             "(PWM_MAIN_FUNCn = 30x): DO_SET_ACTUATOR is acked but no switch can be "
+                             "confirmed; map one with --configure-output N")
+    watch = OutputWatch(actuator, channel)
+    specs = flight_streams(actuator) if watch.can_confirm else [
+        s for s in flight_streams(actuator) if s.msg_id not in (36, 375, 376)]
+    try:
+        report = request_streams(link, specs, arrival_timeout=arrival_timeout)
+    except BaseException:
+        if change is not None:
+            change.restore(link)
+        raise
+    for s in report.streams:
+        if not s.arrived:
+            notes.append(f"{s.name} not received after asking for it ({s.ack}): "
+                         + ("switches cannot be confirmed by the vehicle" if s.msg_id in (36, 375, 376)
+                            else "not needed to fly"))
+    return report, watch, change, notes

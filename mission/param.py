@@ -70,11 +70,31 @@ def _exchange(link: Any, name: str, send: Any, timeout: float, retries: int, wha
             attempts += 1
             m = sub.get(timeout)
             if m is not None:
-                return ParamValue(name, float(m.param_value), int(m.param_type),
+                return ParamValue(name, _decode(link, m), int(m.param_type),
                                   int(m.param_index), int(m.param_count), attempts,
                                   time.perf_counter() - t0)
     raise CommandError(f"{what}: no PARAM_VALUE for {name} after {attempts} attempts "
                        f"({timeout:g} s each): the vehicle has no such parameter")
+
+
+#: integer MAV_PARAM_TYPEs (UINT8..INT32): PX4 sends them byte-wise in the float field
+_INT_TYPES = {1: "<B", 2: "<b", 3: "<H", 4: "<h", 5: "<I", 6: "<i"}
+_PX4 = 12
+
+
+def _bytewise(link: Any) -> bool:
+    """PX4 encodes integer parameters byte-wise (MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE);
+    ArduPilot casts them to float (C_CAST)."""
+    return int(getattr(link, "autopilot", 0)) == _PX4
+
+
+def _decode(link: Any, m: Any) -> float:
+    """A PARAM_VALUE's value as a number (an integer sent byte-wise unpacked)."""
+    fmt = _INT_TYPES.get(int(m.param_type))
+    if fmt is None or not _bytewise(link):
+        return float(m.param_value)
+    raw = struct.pack("<f", float(m.param_value))
+    return float(struct.unpack(fmt, raw[:struct.calcsize(fmt)])[0])
 
 
 def read_param(link: Any, name: str, *, timeout: float = 0.5, retries: int = 3) -> ParamValue:
@@ -103,8 +123,9 @@ def set_param(link: Any, name: str, value: float, *, type: int = MAV_PARAM_TYPE_
               timeout: float = 0.5, retries: int = 3) -> ParamValue:
     """Set one parameter (``PARAM_SET``) and wait for its ``PARAM_VALUE`` echo.
 
-    ``type`` is the parameter's MAV_PARAM_TYPE; an INT32 value is sent bytewise in the float
-    field (the MAVLink "bytewise" encoding both ArduPilot and PX4 accept for int32).
+    ``type`` is the parameter's MAV_PARAM_TYPE; an INT32 value is sent byte-wise in the float
+    field to PX4 (its PARAM_ENCODE_BYTEWISE) and as a float to ArduPilot (C_CAST); answers are
+    decoded the same way.
 
     Returns
     -------
@@ -127,7 +148,7 @@ def set_param(link: Any, name: str, value: float, *, type: int = MAV_PARAM_TYPE_
     if not math.isfinite(v):
         raise CommandError(f"parameter {name}: value {value!r} is not finite")
     wire = v
-    if type == MAV_PARAM_TYPE_INT32:
+    if type == MAV_PARAM_TYPE_INT32 and _bytewise(link):
         wire = struct.unpack("<f", struct.pack("<i", int(round(v))))[0]
 
     def send() -> None:

@@ -81,6 +81,8 @@ class Scheduler(StageBook):
     stage_hook : ``hook(decision, countermeasure_on) -> [(kind, seq), ...]`` called once a live
         stage has been commanded; its ATTACK / DETECTED reports count as the vehicle's (the
         GCS-side attacker of :meth:`mission.flight_attack.FlightAttacker.stage_reports`)
+    watch : a :class:`mission.output_watch.OutputWatch`: the vehicle's report of the output
+        confirms each stage's switch (``StageDecision.confirmed``, ``switch_latency``)
     """
 
     def __init__(self, link: Any, route: Any, mission: Any, *, rng: Any = None,
@@ -89,8 +91,9 @@ class Scheduler(StageBook):
                  command_retries: int = 3, silence: float = 2.0, release: bool = True,
                  reconnect: Callable[[], Any] | None = None, clock_rate: float = 1.0,
                  vehicle_events: Callable[[], list] | None = None,
-                 stage_hook: Callable[[Any, bool], list] | None = None):
+                 stage_hook: Callable[[Any, bool], list] | None = None, watch: Any = None):
         self.route, self.mission, self.rm = route, mission, route.roadmap
+        self.watch, self._closed_at, self._unconfirmed_flagged = watch, {}, False
         self.stage_hook = stage_hook
         self.live, self.bake, self.observer = bool(live), bake, observer
         self.t0 = time.monotonic() if t0 is None else float(t0)
@@ -143,6 +146,8 @@ class Scheduler(StageBook):
         # the callback first: it has judged a message's silence before the loop can read it
         self._rx = link.subscribe(None, callback=self._on_any)
         self._sub = link.subscribe(_TYPES)
+        if self.watch is not None:
+            self.watch.attach(link)
         self._last_rx = time.monotonic()
 
     def _on_any(self, msg: Any) -> None:  # reader thread: keep it tiny

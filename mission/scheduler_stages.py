@@ -11,6 +11,7 @@ accounting, :func:`mission.stage_plan.flown_costs`).
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any
 
@@ -268,9 +269,42 @@ class StageBook(ProgressRules, _Base):
             cost = flown_costs(self.route, self.mission.edges,
                                [(d.path_index, d.stage, d.defend, d.attack, d.detected)])[0][0]
         self.decisions[idx] = d = replace(d, closed=True, cost=cost)
+        self._closed_at[idx] = time.monotonic()
+        self._confirm(idx)
+        d = self.decisions[idx]
         if self.open_idx == idx:
             self.open_idx, self.release_at = None, None
         self._notify("on_stage", d)
+
+    def _confirm(self, idx: int, grace: float = 0.0) -> None:
+        """Was the commanded state reported by the vehicle during stage ``idx`` (up to its close
+        + ``grace`` s)? Records ``confirmed`` and the measured ``switch_latency``."""
+        d, watch = self.decisions[idx], self.watch
+        if watch is None or not watch.can_confirm or d.missed or d.confirmed:
+            return
+        start = self.t0 + d.t
+        at = watch.confirm(d.defend, start, self._closed_at.get(idx, time.monotonic()) + grace)
+        if at is None and d.defend and d.detected and self.stage_hook is None:
+            # on too briefly for the stream (stopping state at once): the vehicle's own
+            # DETECTED report says the countermeasure was on when the attack came
+            self.decisions[idx] = replace(d, confirmed=True)
+            return
+        self.decisions[idx] = replace(d, confirmed=at is not None,
+                                      switch_latency=math.nan if at is None else at - start)
+
+    def _flag_unconfirmed(self) -> None:
+        """End of the flight: a stage whose switch the vehicle never showed is flagged (once);
+        a report that arrived just after a short stage closed still counts (0.1 s)."""
+        if self._unconfirmed_flagged or self.watch is None or not self.watch.can_confirm:
+            return
+        self._unconfirmed_flagged = True
+        for i in sorted(self.decisions):
+            self._confirm(i, grace=0.1)
+            d = self.decisions[i]
+            if d.confirmed is False:      # (the note stays the scheduler's own, as rebuilt)
+                want = "on" if d.defend else "off"
+                self.event("UNCONFIRMED", f"{'/'.join(sorted(self.watch.types))} never showed the "
+                           f"countermeasure {want} during the stage", d.seq, i)
 
     def _after_cost(self, idx: int) -> float:
         p, k = self.keys[idx]
@@ -294,6 +328,8 @@ class StageBook(ProgressRules, _Base):
         if self.open_idx is not None:
             self._close(self.open_idx)
         self._reconcile_missed()
+        if self.done or self.ended:
+            self._flag_unconfirmed()
         idxs = sorted(self.decisions)
         outs = [(self.decisions[i].path_index, self.decisions[i].stage, self.decisions[i].defend,
                  self.decisions[i].attack, self.decisions[i].detected) for i in idxs]

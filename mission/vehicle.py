@@ -20,8 +20,17 @@ Pieces: :mod:`mission.vehicle_autopilot` (modes, arming, commands, mission store
 :mod:`mission.vehicle_kinematics` (straight ENU legs at ``cruise_speed`` / ``climb_speed``
 m/s of simulated time; simulated time = wall time * ``speedup``),
 :mod:`mission.vehicle_mission` / :mod:`~mission.vehicle_commands` / :mod:`~mission.vehicle_params`
-(mission, command, parameter protocols; GPS glitch), :mod:`mission.vehicle_telemetry` (streams),
+(mission, command, parameter protocols; GPS glitch), :mod:`mission.vehicle_telemetry` (messages),
+:mod:`mission.vehicle_streams` (what is sent unasked: ArduPilot nothing but HEARTBEAT,
+TIMESYNC, HOME_POSITION / GPS_GLOBAL_ORIGIN and replies until a GCS asks; PX4 streams),
+:mod:`mission.vehicle_prearm` (pre-arm refusals on simulated time),
+:mod:`mission.vehicle_access` (thread-safe accessors), :mod:`mission.vehicle_reports`
+(what the autopilot reports, as MAVLink),
 :mod:`mission.vehicle_types` (personalities ``ardupilot`` / ``px4``, records).
+
+TCP: a ``tcpin:`` listener serves one GCS at a time, like ArduPilot SITL's serial ports: a
+second client's connection is accepted by the kernel but not served (nothing sent, nothing
+read) until the first one disconnects; stream intervals belong to the port and stay.
 
 Why pymavlink and not MAVSDK's server plugins: mavsdk 4.1 has ``MissionRawServer``,
 ``TelemetryServer``, ``ActionServer`` and ``MavlinkDirectServer`` for the autopilot side, but
@@ -46,7 +55,6 @@ import os
 
 os.environ["MAVLINK20"] = "1"  # before pymavlink.mavutil is imported: MAVLink 2 dialect
 
-import json
 import math
 import select
 import sys
@@ -56,16 +64,17 @@ from typing import Any, Callable
 
 from pymavlink import mavutil
 
+from mission.vehicle_access import VehicleAccessors
 from mission.vehicle_address import DEFAULT_LISTEN, drop_closed_client, parse_listen
 from mission.vehicle_autopilot import Autopilot, AttackHook
 from mission.vehicle_commands import CommandServer
 from mission.vehicle_kinematics import SpeedLimits
 from mission.vehicle_mission import MissionServer
 from mission.vehicle_params import ParamServer
+from mission.vehicle_reports import VehicleReports
 from mission.vehicle_telemetry import MISSION_CURRENT, Telemetry
 from mission.vehicle_types import (
-    PERSONALITIES, SEV_ERROR, SEV_INFO, ActuatorRecord, Countermeasure, StoredItem, VehicleEvent,
-    VehicleState,
+    PERSONALITIES, SEV_ERROR, SEV_INFO, ActuatorRecord, Countermeasure, VehicleEvent, VehicleState,
 )
 from planner.errors import VehicleError
 
@@ -80,7 +89,7 @@ def _reject_unsigned(mav: Any, msg_id: int) -> bool:
     return False
 
 
-class Vehicle:
+class Vehicle(VehicleReports, VehicleAccessors):
     """A simulated ArduPilot or PX4 multicopter speaking MAVLink 2 (see the module docstring).
 
     Parameters
@@ -95,8 +104,15 @@ class Vehicle:
         Default: ArduPilot SITL's CMAC field or PX4 SITL's Zurich home.
     capacity : int, optional
         Mission items held (default 650 ArduPilot, 65534 PX4).
-    boot_seconds, prearm_seconds : float
-        Wall seconds of MAV_STATE_BOOT (missions refused with NO_SPACE) and of refused arming.
+    boot_seconds : float
+        Wall seconds of MAV_STATE_BOOT (missions refused with NO_SPACE, arming refused).
+    prearm_seconds : float, optional
+        *Simulated* seconds after boot until the pre-arm checks pass (arming refused with the
+        autopilot's texts before; :mod:`mission.vehicle_prearm`). Default the real value:
+        41.6 (ArduCopter 4.7 SITL), 5 (PX4 SITL); tests and ``fly`` shorten it.
+    streams_by_default : bool, optional
+        Send telemetry unasked (default: the personality's, PX4 yes, ArduPilot no: a GCS
+        must ask with SET_MESSAGE_INTERVAL / REQUEST_DATA_STREAM, :mod:`mission.vehicle_streams`).
     cruise_speed, climb_speed : float
         m/s of simulated time, horizontal and vertical.
     upload_timeout, request_resend : float
@@ -112,7 +128,8 @@ class Vehicle:
     system_id, component_id : int
         Our MAVLink ids (default 1, 1).
     position_rate : float
-        Minimum GLOBAL_POSITION_INT rate in Hz (scaled up with speedup, at most 50 Hz).
+        Minimum default GLOBAL_POSITION_INT rate in Hz when it streams unasked (scaled up with
+        speedup, at most 50 Hz).
     legacy_glitch_names : bool
         ArduPilot GPS glitch parameters named SIM_GPS_GLITCH_* (pre-4.5), not SIM_GPS1_GLTCH_*.
 
@@ -125,7 +142,8 @@ class Vehicle:
     def __init__(self, listen: str = DEFAULT_LISTEN, *, autopilot: str = "ardupilot",
                  speedup: float = 1.0, home: tuple[float, float, float] | None = None,
                  capacity: int | None = None, boot_seconds: float = 0.5,
-                 prearm_seconds: float = 1.0, cruise_speed: float = 10.0, climb_speed: float = 3.0,
+                 prearm_seconds: float | None = None, streams_by_default: bool | None = None,
+                 cruise_speed: float = 10.0, climb_speed: float = 3.0,
                  upload_timeout: float = 8.0, request_resend: float = 1.0,
                  signing_key: bytes | None = None, attack: AttackHook | None = None,
                  countermeasure: Countermeasure | None = None, relay_count: int | None = None,
@@ -146,6 +164,8 @@ class Vehicle:
         self.personality = PERSONALITIES[autopilot]
         if capacity is not None and capacity < 1:
             raise VehicleError(f"capacity must be >= 1, got {capacity}")
+        if prearm_seconds is not None and not (math.isfinite(prearm_seconds) and prearm_seconds >= 0):
+            raise VehicleError(f"prearm_seconds must be >= 0 (simulated seconds), got {prearm_seconds}")
         self.speedup = float(speedup)
         self.system_id, self.component_id = int(system_id), int(component_id)
         self.signing_key = bytes(signing_key) if signing_key is not None else None
@@ -157,7 +177,8 @@ class Vehicle:
                                       upload_timeout=upload_timeout, request_resend=request_resend)
         self._commands = CommandServer(self)
         self.param_server = ParamServer(self, legacy_glitch_names=legacy_glitch_names)
-        self._telemetry = Telemetry(self, speedup=self.speedup, position_rate=position_rate)
+        self._telemetry = Telemetry(self, speedup=self.speedup, position_rate=position_rate,
+                                    streams_by_default=streams_by_default)
         self.capacity = self._mission.capacity
         self.errors: list[str] = []
         self.rejected_packets = 0
@@ -312,6 +333,11 @@ class Vehicle:
             self._commands.handle(m, peer, now)
         elif t in ParamServer.HANDLED:
             self.param_server.handle(m, peer, now)
+        elif t == "REQUEST_DATA_STREAM":  # ArduPilot's stream groups; PX4 ignores it
+            self._telemetry.streams.request_data_stream(int(m.req_stream_id),
+                                                        int(m.req_message_rate), bool(m.start_stop))
+        elif t == "TIMESYNC" and int(m.tc1) == 0:  # a GCS's request: answer with our time
+            self._telemetry.timesync(ts1=int(m.ts1))
 
     def _update(self, now: float) -> float:
         ap = self.autopilot
@@ -324,8 +350,10 @@ class Vehicle:
             name = "ArduCopter V4.7.0 (sim)" if self.personality.name == "ardupilot" else "PX4 v1.15.0 (sim)"
             self.statustext(SEV_INFO, f"{name} ready")
         self._mission.tick(now)
-        if self._mc_dirty:
-            self.send_mission_current()
+        if self._mc_dirty:  # a change is reported at once only where MISSION_CURRENT streams
+            self._mc_dirty = False
+            if self._telemetry.streams.enabled(MISSION_CURRENT):
+                self.send_mission_current()
         return self._telemetry.tick(now)
 
     def _error(self, text: str) -> None:
@@ -335,106 +363,6 @@ class Vehicle:
             self.statustext(SEV_ERROR, text)
         except Exception:
             pass
-
-    # ------------------------------------------------------------------ Sink (autopilot reports)
-    def statustext(self, severity: int, text: str) -> None:
-        """Send a STATUSTEXT (truncated to 50 bytes)."""
-        self.mav.statustext_send(severity, text.encode("utf-8")[:50])
-
-    def named_int(self, name: str, value: int) -> None:
-        """Send a NAMED_VALUE_INT (name up to 10 characters)."""
-        self.mav.named_value_int_send(int(self.autopilot.sim_time * 1000) & 0xFFFFFFFF,
-                                      name.encode("ascii")[:10], int(value))
-
-    def item_reached(self, seq: int) -> None:
-        """Send MISSION_ITEM_REACHED (once per NAV item)."""
-        self.mav.mission_item_reached_send(int(seq))
-
-    def mission_current_changed(self) -> None:
-        """Queue a MISSION_CURRENT for the end of this loop iteration."""
-        self._mc_dirty = True
-
-    def send_mission_current(self) -> None:
-        """Send MISSION_CURRENT now."""
-        self._mc_dirty = False
-        self._telemetry.senders[MISSION_CURRENT]()
-
-    def set_message_interval(self, msg_id: int, interval_us: float) -> bool:
-        """``MAV_CMD_SET_MESSAGE_INTERVAL`` (wall-clock interval)."""
-        return self._telemetry.set_interval(msg_id, interval_us)
-
-    def can_send_message(self, msg_id: int) -> bool:
-        """Whether ``MAV_CMD_REQUEST_MESSAGE`` can be served for ``msg_id``."""
-        return msg_id in self._telemetry.senders
-
-    def send_message_by_id(self, msg_id: int) -> None:
-        """Send one message by id (REQUEST_MESSAGE)."""
-        self._telemetry.senders[msg_id]()
-
-    # ------------------------------------------------------------------ thread-safe accessors
-    @property
-    def actuator_log(self) -> list[ActuatorRecord]:
-        """Every relay/servo/actuator setting executed, in order (a copy)."""
-        with self._lock:
-            return list(self.autopilot.actuator_log)
-
-    @property
-    def event_log(self) -> list[VehicleEvent]:
-        """Every event (ARMED, REACHED, ATTACK, DETECTED, LANDED, ...), in order (a copy)."""
-        with self._lock:
-            return list(self.autopilot.event_log)
-
-    @property
-    def params(self) -> dict[str, float]:
-        """Parameter values by name, in index order (a copy; :mod:`mission.vehicle_params`)."""
-        with self._lock:
-            return dict(self.param_server.values)
-
-    @property
-    def param_log(self) -> list[tuple[float, str, float]]:
-        """Every parameter change as ``(sim_time, name, value)``, in order (a copy)."""
-        with self._lock:
-            return list(self.param_server.log)
-
-    def state(self) -> VehicleState:
-        """A snapshot of mode, arming, position, mission progress and outputs."""
-        with self._lock:
-            ap = self.autopilot
-            lat, lon, alt, rel = ap.position()
-            return VehicleState(ap.sim_time, ap.mode.name, ap.armed, self._telemetry.system_status(),
-                                lat, lon, alt, rel, tuple(ap.kin.velocity), ap.on_ground,
-                                ap.current, len(ap.items), ap.mission_state(),
-                                ap.outputs.snapshot())
-
-    def mission(self) -> list[StoredItem]:
-        """The stored mission as a download would show it."""
-        with self._lock:
-            return self._mission.download_items()
-
-    def wait(self, predicate: Callable[[VehicleState], bool], timeout: float) -> bool:
-        """Poll :meth:`state` until ``predicate`` holds; False after ``timeout`` wall seconds."""
-        end = time.monotonic() + timeout
-        while True:
-            if predicate(self.state()):
-                return True
-            if time.monotonic() >= end:
-                return False
-            time.sleep(0.005)
-
-    def logs(self) -> dict:
-        """Actuator and event logs as JSON-ready data."""
-        with self._lock:
-            return {"autopilot": self.personality.name, "speedup": self.speedup,
-                    "home": list(self.autopilot.home),
-                    "countermeasure": {"kind": self.autopilot.countermeasure.kind,
-                                       "index": self.autopilot.countermeasure.index},
-                    "actuator_log": [r.to_dict() for r in self.autopilot.actuator_log],
-                    "event_log": [e.to_dict() for e in self.autopilot.event_log]}
-
-    def dump_logs(self, path: str | os.PathLike) -> None:
-        """Write :meth:`logs` to a JSON file."""
-        with open(path, "w", encoding="utf-8") as f:
-            json.dump(self.logs(), f, indent=1)
 
 
 def __getattr__(name: str) -> Any:  # PEP 562: the CLI glue lives in mission.vehicle_cli

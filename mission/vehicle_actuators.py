@@ -10,7 +10,8 @@ MAVLink ``MAV_CMD_DO_SET_RELAY`` (181: param1 instance from 0, param2 0/1 [2 = t
 ``MAV_CMD_DO_SET_SERVO`` (183: param1 channel from 1, param2 PWM),
 ``MAV_CMD_DO_SET_ACTUATOR`` (187: param1..6 = actuators 1..6 in -1..1, NaN = unchanged,
 param7 = actuator set index); field notes: PX4 answers 181/183 UNSUPPORTED, ArduPilot
-answers FAILED for an unconfigured relay.
+answers FAILED for an unconfigured relay (relay numbers from 0); PX4 moves a DO_SET_ACTUATOR
+output only where ``PWM_MAIN_FUNCn`` maps "Offboard Actuator Set k" (:func:`px4_outputs`).
 """
 
 from __future__ import annotations
@@ -102,3 +103,31 @@ class ActuatorBank:
 
 def _is_int(v: float) -> bool:
     return math.isfinite(v) and float(v) == int(v)
+
+
+# --------------------------------------------------------------------------- PX4 output mapping
+PX4_OUTPUTS = 16                   # SERVO_OUTPUT_RAW / ACTUATOR_OUTPUT_STATUS channels (SIH)
+PX4_MOTOR_FUNCTIONS = range(101, 113)      # PWM_MAIN_FUNCn "Motor 1".."Motor 12"
+PX4_OFFBOARD_FUNCTIONS = range(301, 307)   # "Offboard Actuator Set 1".."6" (DO_SET_ACTUATOR p1..p6)
+PX4_DISARMED_PWM, PX4_MOTOR_PWM = 900, 1500
+
+
+def px4_outputs(functions: Sequence[int], armed: bool, actuators: dict[int, float]) -> list[int]:
+    """PWM (µs) of PX4's outputs 1..16 (field notes, PX4 SIH): disarmed every output at its
+    disarmed value 900; armed, a motor output (function 101..112) at 1500 (hover), an output
+    mapped to "Offboard Actuator Set k" (function 300 + k) at ``1500 + 500 * value`` of
+    DO_SET_ACTUATOR param k (+1 -> 2000, -1 -> 1000; never set -> 900), anything else 900.
+
+    ``functions`` are ``PWM_MAIN_FUNC1..n`` (outputs past them are unmapped)."""
+    out = []
+    for ch in range(1, PX4_OUTPUTS + 1):
+        func = int(functions[ch - 1]) if ch <= len(functions) else 0
+        pwm = PX4_DISARMED_PWM
+        if armed and func in PX4_MOTOR_FUNCTIONS:
+            pwm = PX4_MOTOR_PWM
+        elif armed and func in PX4_OFFBOARD_FUNCTIONS:
+            value = actuators.get(func - 300)
+            if value is not None and math.isfinite(value):
+                pwm = int(round(1500 + 500 * min(1.0, max(-1.0, value))))
+        out.append(pwm)
+    return out

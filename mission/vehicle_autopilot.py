@@ -2,15 +2,20 @@
 
 No network here: :class:`Autopilot` is driven by :mod:`mission.vehicle` (which turns
 MAVLink messages into calls and calls :meth:`Autopilot.advance`) and reports through a
-:class:`Sink` (STATUSTEXT, NAMED_VALUE_INT, MISSION_ITEM_REACHED, MISSION_CURRENT).
-Mission execution and the attack hook live in :mod:`mission.vehicle_execution`.
+:class:`Sink` (STATUSTEXT, NAMED_VALUE_INT, MISSION_ITEM_REACHED, MISSION_CURRENT, and,
+when the sink has it, ``home_changed()``). Mission execution and the attack hook live in
+:mod:`mission.vehicle_execution`, the pre-arm timeline in :mod:`mission.vehicle_prearm`.
 
-Behaviour imitated (field notes, "Flight stacks"): arming is refused during the first
-``prearm_seconds`` (ArduPilot: FAILED, PX4: TEMPORARILY_REJECTED, both with a
-``PreArm: ...`` STATUSTEXT); ArduPilot takes off (NAV_TAKEOFF command) only in GUIDED with
-param7 above home, PX4 in any mode with param7 AMSL (NaN or below home: 2.5 m) and
-switches to AUTO.TAKEOFF; ArduCopter refuses MISSION_START when disarmed; a mission being flown cannot
-be cleared; the vehicle disarms by itself after a landing.
+Behaviour imitated (field notes, "Flight stacks"; ``/work/shared/flightlogs``): arming is
+refused until the pre-arm checks pass, ``prearm_seconds`` of *simulated* time after boot
+(ArduPilot: FAILED with its ``Arm: ...`` texts, 41.6 s; PX4: TEMPORARILY_REJECTED, 5 s);
+ArduPilot takes off (NAV_TAKEOFF command) only in GUIDED with param7 above home, PX4 in any
+mode with param7 AMSL (NaN or not above home: ``default_takeoff_alt``, PX4's
+``MIS_TAKEOFF_ALT``) and switches to AUTO.TAKEOFF; ArduCopter refuses MISSION_START when
+disarmed; a mission being flown cannot be cleared; the vehicle disarms by itself after a
+landing, and ArduCopter then resets the mission to its first item (MISSION_CURRENT 1,
+``Mission: 1 Takeoff`` while in AUTO, mission state ACTIVE), as recorded in
+``arducopter-3-streams-requested.tlog``.
 """
 
 from __future__ import annotations
@@ -24,11 +29,12 @@ import pymap3d
 from mission.vehicle_actuators import ActuatorBank
 from mission.vehicle_execution import MissionExecution
 from mission.vehicle_kinematics import Kinematics, SpeedLimits
+from mission.vehicle_prearm import PreArm
 from mission.vehicle_types import (
     FRAMES_GLOBAL_AMSL, MAV_RESULT_ACCEPTED, MAV_RESULT_DENIED, MAV_RESULT_FAILED,
     MISSION_STATE_ACTIVE, MISSION_STATE_COMPLETE, MISSION_STATE_NO_MISSION,
-    MISSION_STATE_NOT_STARTED, MISSION_STATE_PAUSED, ActuatorRecord, Countermeasure, ModeSpec,
-    Personality, StoredItem, VehicleEvent,
+    MISSION_STATE_NOT_STARTED, MISSION_STATE_PAUSED, SEV_INFO, ActuatorRecord, Countermeasure,
+    ModeSpec, Personality, StoredItem, VehicleEvent, command_name,
 )
 
 AttackHook = Callable[[int, float], bool]
@@ -50,7 +56,7 @@ class Autopilot(MissionExecution):
                  home: tuple[float, float, float] | None = None,
                  limits: SpeedLimits | None = None, attack: AttackHook | None = None,
                  countermeasure: Countermeasure | None = None, relay_count: int | None = None,
-                 boot_seconds: float = 0.5, prearm_seconds: float = 1.0,
+                 boot_seconds: float = 0.5, prearm_seconds: float | None = None,
                  default_takeoff_alt: float = 2.5):
         self.p = personality
         self.sink = sink
@@ -70,7 +76,9 @@ class Autopilot(MissionExecution):
         self.attack_seq: int | None = None
         self.detected = False
         self.boot_seconds = float(boot_seconds)
-        self.prearm_seconds = float(prearm_seconds)
+        self.prearm = PreArm(personality, prearm_seconds, home_alt=self.home[2])
+        self.prearm_seconds = self.prearm.seconds  # simulated seconds
+        self.last_reached = 65535  # MISSION_ITEM_REACHED seq streamed before any (ArduPilot)
         self.default_takeoff_alt = float(default_takeoff_alt)
         self.wall_elapsed = 0.0  # wall seconds since the vehicle started (set by the vehicle)
         self.actuator_log: list[ActuatorRecord] = []
@@ -83,8 +91,18 @@ class Autopilot(MissionExecution):
         return self.kin.time
 
     def advance(self, dt: float) -> None:
-        """Advance the simulation by ``dt`` simulated seconds."""
+        """Advance the simulation by ``dt`` simulated seconds (then report due pre-arm events)."""
         self.kin.step(dt, self._on_done)
+        for ev in self.prearm.due(self.sim_time):
+            if ev.kind == "text":
+                self.sink.statustext(ev.severity, ev.text)
+            else:
+                self._home_changed()
+
+    def _home_changed(self) -> None:
+        notify = getattr(self.sink, "home_changed", None)
+        if notify is not None:
+            notify()
 
     def position(self) -> tuple[float, float, float, float]:
         """``(lat, lon, alt AMSL, alt above home)`` of the vehicle."""
@@ -142,7 +160,11 @@ class Autopilot(MissionExecution):
         if self.complete:
             return MISSION_STATE_COMPLETE
         if self.started:
-            return MISSION_STATE_ACTIVE if self.mission_running() else MISSION_STATE_PAUSED
+            if self.mission_running():
+                return MISSION_STATE_ACTIVE
+            if self.p.name == "ardupilot" and self.mode.behaviour == "mission":
+                return MISSION_STATE_ACTIVE  # AP_Mission RUNNING in AUTO, armed or not
+            return MISSION_STATE_PAUSED
         return MISSION_STATE_NOT_STARTED
 
     def mission_total(self) -> int:
@@ -155,25 +177,31 @@ class Autopilot(MissionExecution):
             self.sink.mission_current_changed()
 
     # ----------------------------------------------------------------- commands
-    def arm(self, arm: bool, force: bool = False) -> tuple[int, str | None]:
-        """``MAV_CMD_COMPONENT_ARM_DISARM``; returns (MAV_RESULT, STATUSTEXT or None)."""
+    def arm(self, arm: bool, force: bool = False) -> tuple[int, tuple[str, ...]]:
+        """``MAV_CMD_COMPONENT_ARM_DISARM``; returns (MAV_RESULT, STATUSTEXTs: why not, or
+        ArduPilot's ``Arming motors``)."""
+        ardupilot = self.p.name == "ardupilot"
         if arm:
             if self.armed:
-                return MAV_RESULT_ACCEPTED, None
-            if not force and self.wall_elapsed < max(self.prearm_seconds, self.boot_seconds):
-                return self.p.arm_refused_result, "PreArm: Need Position Estimate"
-            if not force and not self.mode.armable:
-                return MAV_RESULT_FAILED, f"Arm: Mode {self.mode.name} not armable"
+                return MAV_RESULT_ACCEPTED, ()
+            if not force:
+                texts = (self.prearm.first_refusal() if self.booting
+                         else self.prearm.refusal(self.sim_time))
+                if texts:
+                    return self.p.arm_refused_result, texts
+                if not self.mode.armable:
+                    return MAV_RESULT_FAILED, (("Arm: Mode not armable",) if ardupilot else
+                                               (f"Arming denied: {self.mode.name} not armable",))
             self.armed = True
             self.event("ARMED")
             self._apply_mode()
-            return MAV_RESULT_ACCEPTED, None
+            return MAV_RESULT_ACCEPTED, (("Arming motors",) if ardupilot else ())
         if not self.armed:
-            return MAV_RESULT_ACCEPTED, None
+            return MAV_RESULT_ACCEPTED, ()
         if not self.on_ground and not force:
-            return MAV_RESULT_FAILED, "Disarm: vehicle is flying"
+            return MAV_RESULT_FAILED, ("Disarm: vehicle is flying",)
         self._disarm("command")
-        return MAV_RESULT_ACCEPTED, None
+        return MAV_RESULT_ACCEPTED, ()
 
     def _disarm(self, why: str) -> None:
         self.armed = False
@@ -185,6 +213,21 @@ class Autopilot(MissionExecution):
             self.event("CRASH", self.current, "disarmed in flight")
         self._end_attack()
         self.event("DISARMED", None, why)
+        if self.p.name == "ardupilot":
+            self.sink.statustext(SEV_INFO, "Disarming motors")
+        if self.p.reset_mission_on_disarm:
+            self._reset_mission()
+
+    def _reset_mission(self) -> None:
+        """ArduCopter disarmed: ``AP_Mission::reset()``; in AUTO the first item is loaded again."""
+        if not self.has_mission():
+            return
+        first = self.p.first_item
+        self.current, self.complete, self._jumps = first, False, {}
+        if self.mode.behaviour == "mission":
+            self.started = True
+            self.sink.statustext(SEV_INFO, f"Mission: {first} {command_name(self.items[first].command)}")
+        self.sink.mission_current_changed()
 
     def set_mode(self, spec: ModeSpec) -> bool:
         """Switch flight mode (no-op if already in it)."""
@@ -289,7 +332,7 @@ class Autopilot(MissionExecution):
         if not math.isfinite(speed) or speed <= 0:
             return MAV_RESULT_DENIED  # -1 "no change" and 0 are not speeds we can fly
         lim = self.kin.limits
-        if int(speed_type) in (2, 3):
+        if speed_type in (2.0, 3.0):  # NaN (unset) or anything else: ground speed
             lim = SpeedLimits(lim.horizontal, speed)
         else:
             lim = SpeedLimits(speed, lim.vertical)

@@ -77,8 +77,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     parser.add_argument("--autopilot", choices=sorted(PERSONALITIES), default="ardupilot")
     parser.add_argument("--home", default=None, metavar="LAT,LON,ALT", help="home (alt AMSL, m)")
     parser.add_argument("--capacity", type=int, default=None, help="mission items held")
-    parser.add_argument("--boot-seconds", type=float, default=0.5)
-    parser.add_argument("--prearm-seconds", type=float, default=1.0)
+    parser.add_argument("--boot-seconds", type=float, default=0.5, help="wall seconds of "
+                        "MAV_STATE_BOOT (default 0.5)")
+    parser.add_argument("--prearm-seconds", type=float, default=None, help="simulated seconds "
+                        "until arming is accepted (default the real one: ArduPilot 41.6, PX4 5)")
+    parser.add_argument("--streams", action=argparse.BooleanOptionalAction, default=None,
+                        help="send telemetry unasked (default: PX4 yes, ArduPilot no, as the "
+                        "real ones: a GCS asks with SET_MESSAGE_INTERVAL)")
     parser.add_argument("--cruise-speed", type=float, default=10.0, help="m/s (sim time)")
     parser.add_argument("--climb-speed", type=float, default=3.0, help="m/s (sim time)")
     parser.add_argument("--log", default=None, metavar="FILE", help="write actuator/event logs (JSON)")
@@ -98,6 +103,7 @@ def run_from_args(args: argparse.Namespace) -> int:
     run_vehicle(args.listen, speedup=args.speedup, signing_key=args.signing_key, log=args.log,
                 autopilot=args.autopilot, home=home, capacity=args.capacity,
                 boot_seconds=args.boot_seconds, prearm_seconds=args.prearm_seconds,
+                streams_by_default=getattr(args, "streams", None),
                 cruise_speed=args.cruise_speed, climb_speed=args.climb_speed)
     return 0
 

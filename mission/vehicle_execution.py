@@ -151,6 +151,7 @@ class MissionExecution(_Base):
             self.kin.hold(None, ("hold",))
 
     def _reached(self, seq: int) -> None:
+        self.last_reached = seq
         self.event("REACHED", seq)
         self.sink.item_reached(seq)
         self._end_attack()

@@ -8,14 +8,26 @@ type is answered ``MAV_MISSION_UNSUPPORTED`` (255 is accepted by MISSION_CLEAR_A
 Quirks imitated (field notes, "Flight stacks"):
 
 - ArduPilot requests items with the legacy ``MISSION_REQUEST`` (id 40) always; PX4 until the
-  peer has sent a ``MISSION_ITEM_INT`` (or answered a legacy request with a MISSION_ACK
-  ``MAV_MISSION_UNSUPPORTED``, as MAVSDK does for non-ArduPilot vehicles), then
-  ``MISSION_REQUEST_INT``.
+  peer has sent a ``MISSION_ITEM_INT`` or ``MISSION_REQUEST_INT`` (or answered a legacy request
+  with a MISSION_ACK ``MAV_MISSION_UNSUPPORTED``, as MAVSDK does for non-ArduPilot vehicles),
+  then ``MISSION_REQUEST_INT``, until a legacy ``MISSION_ITEM`` / ``MISSION_REQUEST`` switches
+  it back (PX4 mavlink_mission.cpp ``_int_mode``).
+- Items are stored as the autopilot stores them (:mod:`mission.storage`, one table for this
+  vehicle and the GCS's verify): ArduPilot keeps NAV_LAND's param4 as its sign (read back
+  +-1), drops the params it has no room for (read back 0), truncates integer fields (relay,
+  servo, jump, hold times), stores altitudes in cm and frames without ``_INT`` (6->3, 5->0,
+  11->10), reads DO items back in frame 0 with x/y/z 0, and refuses DO_SET_ACTUATOR; PX4 keeps
+  NaN yaw (wrapped to 0..360 otherwise), drops unused params of NAV items, reads frames with
+  ``_INT`` (3->6, 0->5; without on a legacy MISSION_REQUEST), and refuses DO items in global
+  frames, NAV items in MAV_FRAME_MISSION and NAV_LOITER_TURNS. Commands the model does not
+  cover are stored as sent. The executed mission is the stored one.
 - ArduPilot: item 0 is home (the uploaded one is ignored; a download shows the current home
-  in frame 0 / AMSL); frames read back without ``_INT`` (6->3, 5->0, 11->10); altitudes are
-  stored in cm. PX4: item 0 is a normal item; frames read back with ``_INT`` (3->6, 0->5).
+  in frame 0 / AMSL). PX4: item 0 is a normal item.
 - During boot a ``MISSION_COUNT`` gets ``MAV_MISSION_NO_SPACE``, as does one above the
   capacity; the old mission stays.
+- Not imitated: PX4 refuses NAV_RETURN_TO_LAUNCH in a global frame (``parse_mavlink_mission_item``
+  takes it in MAV_FRAME_MISSION only), but :func:`mission.items.build_mission` sends it in frame
+  6; the vehicle stores it as sent (:data:`_LENIENT`).
 - An item with a wrong seq gets ``MAV_MISSION_INVALID_SEQUENCE`` and the transfer stays open;
   the request is re-sent after ``request_resend`` s without an item; an idle upload is
   cancelled after ``upload_timeout`` s (``MAV_MISSION_OPERATION_CANCELLED``); a new
@@ -35,11 +47,10 @@ MAVLink mission protocol (mavlink.io/en/services/mission.html); ``MAV_MISSION_RE
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING
 
-import numpy as np
-
+from mission import storage
 from mission.vehicle_types import (
     FRAMES_GLOBAL_AMSL, FRAMES_SUPPORTED, NAV_WAYPOINT, SEV_INFO, SEV_WARNING, StoredItem,
     is_nav_command,
@@ -54,6 +65,11 @@ MAV_MISSION_INVALID_PARAM5_X, MAV_MISSION_INVALID_PARAM6_Y, MAV_MISSION_INVALID_
 MAV_MISSION_INVALID_SEQUENCE, MAV_MISSION_DENIED, MAV_MISSION_OPERATION_CANCELLED = 13, 14, 15
 
 Peer = tuple[int, int]
+
+#: (personality, command) refusals of :func:`mission.storage.refusal` not imitated: PX4 answers
+#: NAV_RETURN_TO_LAUNCH in frame 6 with UNSUPPORTED (inferred from mavlink_mission.cpp, not
+#: observed) and ``build_mission(end="rtl")`` sends exactly that.
+_LENIENT = frozenset({("px4", 20)})
 
 
 @dataclass
@@ -119,11 +135,15 @@ class MissionServer:
         """The whole mission as a download shows it."""
         return [self.download_item(s) for s in range(self.download_count())]
 
-    def _validate(self, it: StoredItem) -> int | None:
+    def _validate(self, it: StoredItem, is_int: bool) -> int | None:
         if self.p.home_item and it.seq == 0:
             return None  # ArduPilot ignores item 0 (home)
         if it.command not in self.p.mission_commands:
             return MAV_MISSION_UNSUPPORTED
+        refused = storage.refusal(it, self.p.name, int_mode=is_int)
+        if refused is not None and not (refused == MAV_MISSION_UNSUPPORTED
+                                        and (self.p.name, it.command) in _LENIENT):
+            return refused
         if it.frame not in FRAMES_SUPPORTED:
             return MAV_MISSION_UNSUPPORTED_FRAME
         if is_nav_command(it.command):
@@ -135,20 +155,30 @@ class MissionServer:
                 return MAV_MISSION_INVALID_PARAM7
         return None
 
-    def _stored(self, m, is_int: bool) -> StoredItem:
+    @staticmethod
+    def _received(m, is_int: bool) -> StoredItem:
+        """The item as sent (MISSION_ITEM's float lat/lon scaled to degrees * 1e7)."""
         if is_int:
             x, y = int(m.x), int(m.y)
         elif m.frame in FRAMES_GLOBAL_AMSL or m.frame in (3, 6, 10, 11):
             x, y = int(round(m.x * 1e7)), int(round(m.y * 1e7))
         else:
             x, y = int(round(m.x)), int(round(m.y))
-        z = float(m.z)
-        if self.p.name == "ardupilot" and math.isfinite(z) and abs(z) < 2e7:
-            # ArduPilot stores altitudes as int32 cm: ``alt = packet.z * 100.0f`` (C truncation)
-            z = int(np.float32(z) * np.float32(100.0)) / 100.0
         return StoredItem(int(m.seq), int(m.frame), int(m.command), int(m.current),
                           int(m.autocontinue), float(m.param1), float(m.param2), float(m.param3),
-                          float(m.param4), x, y, z, 0)
+                          float(m.param4), x, y, float(m.z), 0)
+
+    def _stored(self, it: StoredItem, is_int: bool) -> StoredItem:
+        """What this autopilot keeps of an accepted item (:func:`mission.storage.stored_form`)."""
+        if self.p.home_item and it.seq == 0:
+            return it  # replaced by home on download
+        try:
+            return storage.stored_form(it, self.p.name, int_mode=is_int)
+        except storage.StorageError:  # not modelled (or a lenient refusal): as sent
+            pass
+        if self.p.name == "ardupilot" and math.isfinite(it.z) and abs(it.z) < 2e7:
+            return replace(it, z=storage.ardupilot_alt(it.z))  # int32 cm, as for every location
+        return it
 
     # ---------------------------------------------------------------- dispatch
     def handle(self, m, peer: Peer, now: float) -> None:
@@ -214,8 +244,7 @@ class MissionServer:
         self._request(self._up, now)
 
     def _on_item(self, m, is_int: bool, peer: Peer, now: float) -> None:
-        if is_int:
-            self._int_peers.add(peer)
+        self._int_mode(peer, is_int)
         up = self._up
         if up is None or up.peer != peer:
             if up is not None:
@@ -228,15 +257,15 @@ class MissionServer:
         if int(m.seq) != up.expected:
             self._ack(peer, MAV_MISSION_INVALID_SEQUENCE)
             return
-        item = self._stored(m, is_int)
-        error = self._validate(item)
+        item = self._received(m, is_int)
+        error = self._validate(item, is_int)
         if error is not None:
             self._up = None
             self._ack(peer, error)
             self.v.statustext(SEV_WARNING, f"Mission: item {item.seq} (cmd {item.command}) "
                                            f"rejected, result {error}")
             return
-        up.received.append(item)
+        up.received.append(self._stored(item, is_int))
         if up.expected < up.count:
             self._request(up, now)
             return
@@ -246,11 +275,21 @@ class MissionServer:
         self.ap.replace_mission(up.received)
         self.v.statustext(SEV_INFO, f"Flight plan received ({up.count} items)")
 
+    def _int_mode(self, peer: Peer, is_int: bool) -> None:
+        """PX4's ``_int_mode``: set by MISSION_ITEM_INT / _REQUEST_INT, cleared by the legacy ones."""
+        if is_int:
+            self._int_peers.add(peer)
+        else:
+            self._int_peers.discard(peer)
+
     def _on_request(self, seq: int, as_int: bool, peer: Peer) -> None:
+        self._int_mode(peer, as_int)
         if not 0 <= seq < self.download_count():
             self._ack(peer, MAV_MISSION_INVALID_SEQUENCE)
             return
         it = self.download_item(seq)
+        if not as_int:
+            it = replace(it, frame=storage.float_mode_frame(it.frame, self.p.name))
         if as_int:
             self.v.mav.mission_item_int_send(peer[0], peer[1], it.seq, it.frame, it.command,
                                              it.current, it.autocontinue, it.param1, it.param2,

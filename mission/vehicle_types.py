@@ -26,6 +26,9 @@ MAV_STATE_BOOT, MAV_STATE_STANDBY, MAV_STATE_ACTIVE = 1, 3, 4
 MAV_RESULT_ACCEPTED, MAV_RESULT_TEMPORARILY_REJECTED, MAV_RESULT_DENIED = 0, 1, 2
 MAV_RESULT_UNSUPPORTED, MAV_RESULT_FAILED = 3, 4
 
+#: SYS_STATUS sensor bits (MAV_SYS_STATUS_SENSOR)
+MAV_SYS_STATUS_GEOFENCE, MAV_SYS_STATUS_PREARM_CHECK = 0x100000, 0x10000000
+
 MISSION_STATE_NO_MISSION, MISSION_STATE_NOT_STARTED, MISSION_STATE_ACTIVE = 1, 2, 3
 MISSION_STATE_PAUSED, MISSION_STATE_COMPLETE = 4, 5
 
@@ -45,6 +48,24 @@ IMAGE_START_CAPTURE, IMAGE_STOP_CAPTURE = 2000, 2001
 FRAMES_GLOBAL_AMSL = frozenset({0, 5})
 FRAMES_RELATIVE = frozenset({2, 3, 6, 10, 11})
 FRAMES_SUPPORTED = FRAMES_GLOBAL_AMSL | FRAMES_RELATIVE
+
+
+#: ArduPilot's short item names (``AP_Mission::Mission_Command::type()``), as in its
+#: ``Mission: <n> <name>`` STATUSTEXT (``Mission: 1 Takeoff``, ``Mission: 2 WP``, ``Mission: 8 Land``).
+_COMMAND_NAMES = {
+    NAV_WAYPOINT: "WP", NAV_LOITER_UNLIM: "LoitUnlim", NAV_LOITER_TURNS: "LoitTurns",
+    NAV_LOITER_TIME: "LoitTime", NAV_RETURN_TO_LAUNCH: "RTL", NAV_LAND: "Land",
+    NAV_TAKEOFF: "Takeoff", NAV_LOITER_TO_ALT: "LoitAltitude", NAV_DELAY: "Delay",
+    CONDITION_DELAY: "CondDelay", DO_JUMP: "Jump", DO_CHANGE_SPEED: "ChangeSpeed",
+    DO_SET_RELAY: "SetRelay", DO_SET_SERVO: "SetServo", DO_LAND_START: "LandStart",
+    DO_SET_ROI_LOCATION: "SetROILocation", DO_SET_ROI_NONE: "SetROINone", DO_SET_ROI: "SetROI",
+    DO_MOUNT_CONTROL: "MountControl", DO_SET_CAM_TRIGG_DIST: "SetCamTrigDst",
+}
+
+
+def command_name(command: int) -> str:
+    """ArduPilot's short name of a mission command (``"?"`` for one it has no name for)."""
+    return _COMMAND_NAMES.get(int(command), "?")
 
 
 def is_nav_command(command: int) -> bool:
@@ -135,7 +156,11 @@ class Countermeasure:
 
 @dataclass(frozen=True)
 class Personality:
-    """How a flight stack behaves where ArduPilot and PX4 differ (field notes, "Flight stacks")."""
+    """How a flight stack behaves where ArduPilot and PX4 differ (field notes, "Flight stacks";
+    ``/work/shared/flightlogs``: ArduCopter 4.7 streams nothing until asked, refuses arming for
+    ~41.6 s of simulated time after boot (EKF3 "is using GPS" at 41.6 s) and resets the mission
+    to item 1 when it disarms; PX4 streams by default, refuses arming for ~5 s and moves a
+    DO_SET_ACTUATOR output only where ``PWM_MAIN_FUNCn`` maps one)."""
 
     name: str
     autopilot: int
@@ -155,6 +180,11 @@ class Personality:
     mission_start_needs_armed: bool      # ArduCopter refuses MISSION_START when disarmed
     takeoff_alt_amsl: bool               # PX4: NAV_TAKEOFF param7 is AMSL
     relay_count: int                     # configured relays (0 = none)
+    streams_by_default: bool = True      # telemetry unasked (PX4) or only on request (ArduPilot)
+    prearm_seconds: float = 5.0          # simulated seconds until arming is possible (EKF ready)
+    reset_mission_on_disarm: bool = False  # ArduCopter: disarming resets the mission to item 1
+    outputs_need_mapping: bool = False   # PX4: DO_SET_ACTUATOR moves only outputs mapped to it
+    geofence_enabled: bool = False       # SYS_STATUS: MAV_SYS_STATUS_GEOFENCE in "enabled" too
 
     def mode(self, name: str) -> ModeSpec:
         """The mode called ``name`` (KeyError if this stack has none)."""
@@ -179,6 +209,7 @@ ARDUPILOT = Personality(
     countermeasure=Countermeasure("relay", 0), home=(-35.363261, 149.165230, 584.0),
     first_item=1, modes=ARDUCOPTER_MODES, initial_mode="STABILIZE", takeoff_needs_guided=True,
     mission_start_needs_armed=True, takeoff_alt_amsl=False, relay_count=6,
+    streams_by_default=False, prearm_seconds=41.6, reset_mission_on_disarm=True,
 )
 
 PX4 = Personality(
@@ -190,6 +221,7 @@ PX4 = Personality(
     countermeasure=Countermeasure("actuator", 1), home=(47.397742, 8.545594, 488.0),
     first_item=0, modes=PX4_MODES, initial_mode="POSCTL", takeoff_needs_guided=False,
     mission_start_needs_armed=False, takeoff_alt_amsl=True, relay_count=0,
+    streams_by_default=True, prearm_seconds=5.0, outputs_need_mapping=True, geofence_enabled=True,
 )
 
 PERSONALITIES = {"ardupilot": ARDUPILOT, "px4": PX4}

@@ -128,9 +128,12 @@ def flight_panels() -> list:
     """
     return [
         rrb.TimeSeriesView(origin=f"/{ent.FLIGHT}",
-                           contents=[f"+ /{ent.FLIGHT_DEFEND}", f"+ /{ent.FLIGHT_SWITCH}"],
-                           name="P(defend) in force, countermeasure",
+                           contents=[f"+ /{ent.FLIGHT_DEFEND}", f"+ /{ent.FLIGHT_SWITCH}",
+                                     f"+ /{ent.FLIGHT_SWITCH_REPORTED}"],
+                           name="P(defend) in force, countermeasure (commanded, reported)",
                            axis_y=rrb.ScalarAxis(range=(-0.05, 1.1))),
+        rrb.TimeSeriesView(origin=f"/{ent.FLIGHT}", contents=[f"+ /{ent.FLIGHT_SWITCH_LATENCY}"],
+                           name="switch latency (stage start -> output reported, ms)"),
         rrb.TimeSeriesView(origin=f"/{ent.FLIGHT}", contents=[f"+ /{ent.FLIGHT_COST}"],
                            name="running cost"),
         rrb.TextLogView(origin=f"/{ent.FLIGHT}",

@@ -54,7 +54,7 @@ __all__ = [
     "POLICY_SERIES", "edge_names", "policy_entity",
     "WORLD_TRAIL", "MAP_TRAIL", "WORLD_STAGE", "MAP_STAGE", "WORLD_FLIGHT_ATTACKS",
     "WORLD_FLIGHT_DETECTIONS", "MAP_FLIGHT_ATTACKS", "MAP_FLIGHT_DETECTIONS", "FLIGHT_DEFEND",
-    "FLIGHT_SWITCH", "FLIGHT_SWITCHES", "FLIGHT_STAGES", "FLIGHT_COST", "FLIGHT_SUMMARY",
+    "FLIGHT_SWITCH", "FLIGHT_SWITCH_REPORTED", "FLIGHT_SWITCH_LATENCY", "FLIGHT_SWITCHES", "FLIGHT_STAGES", "FLIGHT_COST", "FLIGHT_SUMMARY",
     "SORTIE_TIMELINE", "SIMULATION", "SIM_HISTOGRAM", "SIM_EMPIRICAL", "SIM_WE", "SIM_COSTS",
     "SIM_MEAN", "SIM_SUMMARY", "trail_entity", "VEHICLE_COLOR", "DETECT_COLOR", "SWITCH_COLOR",
     "COST_COLOR",
@@ -105,6 +105,10 @@ MAP_FLIGHT_ATTACKS = "map/flight/attacks"
 MAP_FLIGHT_DETECTIONS = "map/flight/detections"
 FLIGHT_DEFEND = "flight/defend"
 FLIGHT_SWITCH = "flight/countermeasure"
+#: the countermeasure state the vehicle itself reported (RELAY_STATUS / SERVO_OUTPUT_RAW), at
+#: the first report of each stage's commanded state, and that stage's measured switch latency
+FLIGHT_SWITCH_REPORTED = "flight/countermeasure_reported"
+FLIGHT_SWITCH_LATENCY = "flight/switch_latency_ms"
 FLIGHT_SWITCHES = "flight/switches"
 FLIGHT_STAGES = "flight/stages"
 FLIGHT_COST = "flight/cost"

@@ -165,6 +165,9 @@ class FlightRecorder:
             self._map_mission(mission)
         for path, color, name in ((ent.FLIGHT_DEFEND, ent.DEFEND_COLOR, "P(defend) in force"),
                                   (ent.FLIGHT_SWITCH, ent.SWITCH_COLOR, "countermeasure on"),
+                                  (ent.FLIGHT_SWITCH_REPORTED, ent.DETECT_COLOR,
+                                   "reported by the vehicle"),
+                                  (ent.FLIGHT_SWITCH_LATENCY, ent.SWITCH_COLOR, "switch latency"),
                                   (ent.FLIGHT_COST, ent.COST_COLOR, "running cost")):
             self.stream.log(path, rr.SeriesLines(colors=[color], names=[name]), static=True)
 
@@ -230,7 +233,7 @@ class FlightRecorder:
         self.stream.log(path, archetype.from_fields(colors=[color], radii=[_ui(radius)]),
                         static=True)
 
-    def on_stage(self, decision: Any) -> None:
+    def on_stage(self, decision: Any) -> None:  # noqa: D102 - see the class docstring
         """A stage was decided (``closed`` False) or is over (``closed`` True)."""
         if self.setup is None:
             return
@@ -283,12 +286,17 @@ class FlightRecorder:
                   t=d.t, n=n)
         if d.command is not None:
             self._counts["switches"] += 1
-            ok = d.ack in (None, "MAV_RESULT_ACCEPTED")
+            ok = d.ack in (None, "MAV_RESULT_ACCEPTED") and getattr(d, "confirmed", None) is not False
             sends = f", {d.attempts} send(s)" if d.attempts else ""
             self._log(ent.FLIGHT_SWITCHES, rr.TextLog(
                 f"stage {n} {_edge_text(d)}: {d.command} -> {d.ack or 'no ack (mission item)'}"
-                f"{sends} [{'on' if d.defend else 'off'}]", level="INFO" if ok else "WARN"),
-                t=d.t, n=n)
+                f"{sends} [{'on' if d.defend else 'off'}]",
+                level="INFO" if ok else "WARN"), t=d.t, n=n)
+        if getattr(d, "confirmed", None) and _finite(d.switch_latency):
+            tr = d.t + float(d.switch_latency)
+            self._log(ent.FLIGHT_SWITCH_REPORTED, rr.Scalars(1.0 if d.defend else 0.0), t=tr, n=n)
+            self._log(ent.FLIGHT_SWITCH_LATENCY, rr.Scalars(1000.0 * float(d.switch_latency)),
+                      t=tr, n=n)
         if d.release is not None:
             tr = self._stop_t.get(key, tc)
             self._counts["switches"] += 1
@@ -416,3 +424,4 @@ def record_flight(result: Any, route: Any = None, *, rrd: str | os.PathLike | No
     finally:
         rec.close()
     return rec.recording
+

@@ -13,10 +13,15 @@ both directions. :func:`tlog_to_flight` checks the framing (a cut or damaged fil
   (:mod:`replay.tlog_mission`), so edges and stages are named as in the live recording; without
   one, every waypoint leg is a stage;
 - positions (``GLOBAL_POSITION_INT``), mission progress (``MISSION_CURRENT``,
-  ``MISSION_ITEM_REACHED``), countermeasure commands (``COMMAND_LONG`` DO_SET_RELAY / SERVO /
-  ACTUATOR) and their ``COMMAND_ACK``, attack and detection reports (STATUSTEXT ``ATTACK seq=n`` /
-  ``DETECTED seq=n``, NAMED_VALUE_INT ``ATTACK`` / ``DETECT``), stage by stage as the live
-  scheduler books them (:mod:`replay.tlog_stages`).
+  ``MISSION_ITEM_REACHED``), our ground station's countermeasure commands (``COMMAND_LONG``
+  DO_SET_RELAY / SERVO / ACTUATOR) and their ``COMMAND_ACK`` (only the vehicle's messages
+  addressed to us or broadcast are read, as the live link does), attack and detection reports
+  (STATUSTEXT ``ATTACK seq=n`` / ``DETECTED seq=n``, NAMED_VALUE_INT ``ATTACK`` / ``DETECT``),
+  stage by stage as the live scheduler books them (:mod:`replay.tlog_stages`);
+- the countermeasure output's real state per stage (:mod:`replay.tlog_outputs`): switches by
+  any station accepted by the vehicle (another station's are ``EXTERNAL_SWITCH`` events) and
+  the vehicle's own report of the output (RELAY_STATUS, SERVO_OUTPUT_RAW,
+  ACTUATOR_OUTPUT_STATUS), which wins over commands.
 
 The result is a :class:`mission.flight.FlightResult`, so it compares field by field with the
 live record and :func:`replay.flight.record_flight` records it (:func:`convert_tlog`).
@@ -33,8 +38,9 @@ import numpy as np
 
 from mission.flight import FlightResult
 from .errors import ReplayError
-from .tlog_mission import (MATCH_TOLERANCE, SWITCH_COMMANDS, infer_actuator, mission_from_items,
-                           parse_actuator_spec)
+from .tlog_mission import (MATCH_TOLERANCE, SWITCH_COMMANDS, command_params, infer_actuator,
+                           mission_from_items, parse_actuator_spec)
+from .tlog_outputs import OutputTrack, addressed_to, own_gcs
 from .tlog_read import check_tlog, find_vehicle, is_rrd, mission_item, read_messages
 from .tlog_stages import StageRebuilder
 
@@ -175,7 +181,8 @@ def tlog_to_flight(path: str | os.PathLike, roadmap: Any = None, *, mission: Any
     msgs = read_messages(p, strict)
     if not msgs:
         raise ReplayError(f"{p}: no MAVLink messages of a flight in the telemetry log")
-    vsys, _vcomp, autopilot = find_vehicle(msgs, p)
+    vsys, vcomp, autopilot = find_vehicle(msgs, p)
+    own = own_gcs(msgs, vsys)
     items, start, t_up = _mission(msgs, vsys, p)
     if mission is not None:
         items = _mission_file(mission, autopilot != _PX4)
@@ -183,13 +190,7 @@ def tlog_to_flight(path: str | os.PathLike, roadmap: Any = None, *, mission: Any
         raise ReplayError(f"{p}: no mission in the telemetry log (no accepted upload, no "
                           "download; uploaded over another connection?): give the mission file "
                           "(--mission FILE.plan)")
-    act = parse_actuator_spec(actuator)
-    if act is None:
-        first = next((m for _t, m in msgs if m.get_type() == "COMMAND_LONG" and
-                      m.get_srcSystem() != vsys and int(m.command) in SWITCH_COMMANDS), None)
-        if first is not None:
-            act = infer_actuator(int(first.command),
-                                 tuple(float(getattr(first, f"param{i}")) for i in range(1, 8)))
+    act = parse_actuator_spec(actuator) or _infer_actuator(msgs, vsys, own)
     rm = None
     if roadmap is not None:
         from planner.roadmap import Roadmap, load_roadmap
@@ -202,27 +203,53 @@ def tlog_to_flight(path: str | os.PathLike, roadmap: Any = None, *, mission: Any
     mission, names = mission_from_items(items, roadmap=rm, home_item=autopilot != _PX4,
                                         actuator=act, tolerance=tolerance, source=p)
     t0 = msgs[0][0]
-    rb = StageRebuilder(mission, names, route, t0, silence=silence)
+    track = OutputTrack(msgs, mission.actuator, (vsys, vcomp), own, t0)
+    rb = StageRebuilder(mission, names, route, t0, silence=silence, track=track)
     if np.isfinite(t_up):
         rb.event("UPLOADED", f"{len(items)} items accepted", t=t_up - t0)
-    name = _AUTOPILOTS.get(autopilot, f"autopilot {autopilot}")
+    _replay(rb, msgs[start:], t0, vsys, own, _AUTOPILOTS.get(autopilot, f"autopilot {autopilot}"),
+            list(track.external))
+    stages = rb.finish(msgs[-1][0] - t0)
+    return _result(p, rm, route, mission, names, rb, stages, autopilot,
+                   _AUTOPILOTS.get(autopilot, f"autopilot {autopilot}"), len(items),
+                   time.perf_counter() - t_start, msgs[-1][0] - t0)
+
+
+def _infer_actuator(msgs: list, vsys: int, own: tuple) -> Any:
+    """The countermeasure our station's first switch command drives (any station's if ours
+    sent none); None when no command says."""
+    switches = [m for _t, m in msgs if m.get_type() in ("COMMAND_LONG", "COMMAND_INT") and
+                m.get_srcSystem() != vsys and int(m.command) in SWITCH_COMMANDS]
+    first = next((m for m in switches if (m.get_srcSystem(), m.get_srcComponent()) == own),
+                 switches[0] if switches else None)
+    return None if first is None else infer_actuator(int(first.command), command_params(first))
+
+
+def _replay(rb: StageRebuilder, msgs: list, t0: float, vsys: int, own: tuple, name: str,
+            external: list) -> None:
+    """Feed the flight's messages to the rebuilder as our ground station saw them: the
+    vehicle's messages addressed to us (or broadcast), our own commands; the other stations'
+    answered switch commands as events."""
     pending: dict[int, Any] = {}
-    for t, m in msgs[start:]:
+    for t, m in msgs:
         tr = t - t0
-        if m.get_srcSystem() == vsys:
+        src = (m.get_srcSystem(), m.get_srcComponent())
+        if src[0] == vsys:
+            while external and external[0].t <= tr:
+                rb.external(external.pop(0))
+            if not addressed_to(m, own):
+                continue                       # e.g. the ACK of another station's command
             if m.get_type() == "COMMAND_ACK" and int(m.command) in pending and \
                     int(m.result) == 0:
                 _flight_command(rb, pending.pop(int(m.command)), name, tr)
             rb.vehicle(tr, m)
-        elif m.get_type() == "COMMAND_LONG" and getattr(m, "target_system", 0) in (0, vsys):
-            if int(m.command) not in SWITCH_COMMANDS:
+        elif src == own and m.get_type() in ("COMMAND_LONG", "COMMAND_INT") and \
+                getattr(m, "target_system", 0) in (0, vsys):
+            if int(m.command) not in SWITCH_COMMANDS and m.get_type() == "COMMAND_LONG":
                 pending[int(m.command)] = m
             rb.gcs_command(tr, m)
         if rb.done and rb.backlog is None and rb.end_off != "pending":
             break
-    stages = rb.finish(msgs[-1][0] - t0)
-    return _result(p, rm, route, mission, names, rb, stages, autopilot, name, len(items),
-                   time.perf_counter() - t_start, msgs[-1][0] - t0)
 
 
 def _flight_command(rb: StageRebuilder, m: Any, autopilot: str, t: float) -> None:

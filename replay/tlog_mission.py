@@ -25,7 +25,7 @@ from planner.geo import geodetic_to_local
 from .errors import ReplayError
 
 __all__ = ["mission_from_items", "infer_actuator", "parse_actuator_spec", "SWITCH_COMMANDS",
-           "MATCH_TOLERANCE", "Command", "command_text", "ack_name", "off_leg"]
+           "MATCH_TOLERANCE", "Command", "command_text", "command_params", "ack_name", "off_leg"]
 
 SWITCH_COMMANDS = (DO_SET_RELAY, DO_SET_SERVO, DO_SET_ACTUATOR)
 MATCH_TOLERANCE = 2.5           # m, waypoint to stage boundary (float MISSION_ITEM: ~1 m)
@@ -248,13 +248,21 @@ def command_text(command: int, params: tuple, actuator: Any) -> str:
     return f"{name}({params[0]:g}, {params[1]:g})"
 
 
+def command_params(msg: Any) -> tuple:
+    """param1..param7 of a COMMAND_LONG, or of a COMMAND_INT (param1..4, x, y, z)."""
+    if msg.get_type() == "COMMAND_INT":
+        return tuple(float(v) for v in (msg.param1, msg.param2, msg.param3, msg.param4, msg.x,
+                                        msg.y, msg.z))
+    return tuple(float(getattr(msg, f"param{i}")) for i in range(1, 8))
+
+
 class Command:
     """A countermeasure command the GCS sent (with its retries) and what came of it."""
 
     def __init__(self, t: float, msg: Any, role: str, idx: int | None, actuator: Any):
         self.t, self.role, self.idx = t, role, idx
         self.command = int(msg.command)
-        self.params = tuple(float(getattr(msg, f"param{i}")) for i in range(1, 8))
+        self.params = command_params(msg)
         self.key = (self.command, tuple(np.round(np.nan_to_num(self.params, nan=-9e9), 4)))
         self.text = command_text(self.command, self.params, actuator)
         value = self.params[actuator.index - 1] if self.command == 187 and \

@@ -24,9 +24,11 @@ from .errors import ReplayError
 __all__ = ["check_tlog", "read_messages", "is_rrd", "mission_item", "find_vehicle", "KEEP"]
 
 KEEP = frozenset({"HEARTBEAT", "GLOBAL_POSITION_INT", "MISSION_CURRENT", "MISSION_ITEM_REACHED",
-                  "STATUSTEXT", "NAMED_VALUE_INT", "COMMAND_LONG", "COMMAND_ACK", "MISSION_COUNT",
-                  "MISSION_ITEM", "MISSION_ITEM_INT", "MISSION_ACK", "MISSION_REQUEST",
-                  "MISSION_REQUEST_INT", "MISSION_REQUEST_LIST"})
+                  "STATUSTEXT", "NAMED_VALUE_INT", "COMMAND_LONG", "COMMAND_INT", "COMMAND_ACK",
+                  "MISSION_COUNT", "MISSION_ITEM", "MISSION_ITEM_INT", "MISSION_ACK",
+                  "MISSION_REQUEST", "MISSION_REQUEST_INT", "MISSION_REQUEST_LIST",
+                  # the vehicle's own report of the countermeasure output (replay.tlog_outputs)
+                  "RELAY_STATUS", "SERVO_OUTPUT_RAW", "ACTUATOR_OUTPUT_STATUS", "PARAM_VALUE"})
 _GCS_TYPE, _INVALID_AUTOPILOT = 6, 8
 
 

@@ -10,6 +10,11 @@ decision (retries: the same command with a higher ``confirmation``), a second on
 NAMED_VALUE_INT) flag stage n, and after L detections on an edge the edge-game is over (stopping
 state, Eq. V_k - lvl1). While the live scheduler waits for an ACK it reads nothing else, so
 vehicle messages that arrive meanwhile are handled after the ACK, as it did.
+
+Only our own ground station's commands are stage decisions. Whether a stage was flown defended
+is then the output's state during it (:class:`replay.tlog_outputs.OutputTrack`): the decision,
+our release, another station's accepted switch, and the vehicle's own report of the output,
+which wins over commands. A stage missed meanwhile keeps the state the output had.
 """
 
 from __future__ import annotations
@@ -27,6 +32,7 @@ from mission.items import NAV_LOITER_UNLIM
 from mission.scheduler_stages import ProgressRules, noticed_silence
 
 from .tlog_mission import SWITCH_COMMANDS, Command, ack_name, off_leg
+from .tlog_outputs import EXTERNAL_SWITCH, stage_output
 
 __all__ = ["StageRebuilder"]
 
@@ -52,11 +58,13 @@ class StageRebuilder(ProgressRules):
     command_timeout : seconds the GCS waits for an ACK after a send it does not repeat (the
         live scheduler's is read from the spacing of its re-sends; unknown: generous)
     command_wait : seconds from a stage's start to its command, at most
+    track : :class:`~replay.tlog_outputs.OutputTrack` of the countermeasure output (None: the
+        stages' states are the decisions)
     """
 
     def __init__(self, mission: Any, names: tuple, route: Any, t0: float, *,
                  silence: float = 2.0, retries: int = 3, command_timeout: float = 1.5,
-                 command_wait: float = 0.5):
+                 command_wait: float = 0.5, track: Any = None):
         self.mission, self.names, self.route, self.t0 = mission, names, route, float(t0)
         self.silence, self.retries = float(silence), int(retries)
         self.cmd_timeout, self.cmd_wait = float(command_timeout), float(command_wait)
@@ -90,6 +98,11 @@ class StageRebuilder(ProgressRules):
         self.deferred: set[int] = set()           # live stages whose flags wait for the command
         self.end_off: str | None = None           # "pending": the end action's "off" is due
         self._end_at = 0
+        self.track = track
+        self.msg_t = 0.0                          # arrival of the message being read
+        self.win: dict[int, list] = {}            # stage -> [decision in effect, closed, start]
+        self.miss_t: dict[int, float] = {}        # missed stage -> when it was booked
+        self.own_sw: list[tuple] = []             # (t, on) of our own booked switches
 
     # -------------------------------------------------------------------------- bookkeeping
     def event(self, kind: str, text: str = "", seq: int | None = None,
@@ -116,6 +129,8 @@ class StageRebuilder(ProgressRules):
         p, k = self.keys[idx]
         lat, lon, alt, vt = self.pos
         defend = bool(self.cm_on) if source == "missed" else False
+        if source == "missed":
+            self.miss_t[idx] = self.msg_t
         if source == "baked":
             do = self.mission.do_seq_of_stage.get((p, k))
             if do is not None:
@@ -136,12 +151,14 @@ class StageRebuilder(ProgressRules):
         for j in range(self.next_idx, idx):
             self._miss(j)
         self.next_idx, self.open_idx = idx + 1, idx
+        self.win[idx] = [self.msg_t, None, self.msg_t]
         source = "baked" if not self.live else ("late" if late else "live")
         dec = self._new_decision(idx, source, "commanded after a link loss" if late else "")
         if not self.live:
             do = self.mission.do_seq_of_stage.get(self.keys[idx])
             dec = replace(dec, command=f"mission item {do}" if do is not None else None)
             self.cm_on = dec.defend
+            self.own_sw.append((self.msg_t, dec.defend))     # the mission's DO item
         self.decisions[idx] = dec
         if self.live:                        # the scheduler sends the command now, waits for
             self.deferred.add(idx)           # its ACK, and only then reads on (flags included)
@@ -159,6 +176,8 @@ class StageRebuilder(ProgressRules):
             self.deferred.discard(idx)
             self._apply_flags(idx)
         d = self.decisions[idx]
+        if idx in self.win and self.win[idx][1] is None:
+            self.win[idx][1] = self.msg_t
         if not d.closed:
             self.decisions[idx] = replace(d, closed=True)
         if self.open_idx == idx:
@@ -181,7 +200,8 @@ class StageRebuilder(ProgressRules):
             return
         new = Command(t, msg, "", None, self.mission.actuator)
         c = self.cmd
-        if c is not None and c.ack is None and new.key == c.key and int(msg.confirmation) > 0:
+        if c is not None and c.ack is None and new.key == c.key and \
+                int(getattr(msg, "confirmation", 0)) > 0:
             c.sends += 1                           # a retry of the command being waited for
             c.last, self.wait_until = t, t + (t - c.t) / (c.sends - 1)
             return
@@ -229,17 +249,23 @@ class StageRebuilder(ProgressRules):
     def _book(self, c: Command) -> None:
         if c.ack is None:
             c.ack = "SUPERSEDED" if c.mc_changed and c.sends <= self.retries else "TIMEOUT"
+        t = c.t + c.seconds if math.isfinite(c.seconds) else self.now    # it took effect then
         if c.role == "main" and c.idx in self.decisions:
             self.decisions[c.idx] = replace(self.decisions[c.idx], command=c.text, ack=c.ack,
                                             attempts=c.sends, ack_seconds=c.seconds, defend=c.on)
+            if c.idx in self.win:
+                self.win[c.idx][0] = t
             if c.ack != "SUPERSEDED":
                 self.cm_on = c.on
+                self.own_sw.append((t, c.on))
         elif c.role == "release" and c.idx in self.decisions:
             self.decisions[c.idx] = replace(self.decisions[c.idx], release=c.text,
                                             release_ack=c.ack)
             self.cm_on = False
+            self.own_sw.append((t, False))
         elif c.role == "end":
             self.cm_on, self.end_off = False, "done"
+            self.own_sw.append((t, False))
             lat, lon, alt, vt = self.pos
             self.events.insert(self._end_at, FlightEvent(
                 max(self.now, c.last), "END_OFF",
@@ -247,6 +273,7 @@ class StageRebuilder(ProgressRules):
                 lat, lon, alt))
         else:
             self.cm_on = c.on
+            self.own_sw.append((t, c.on))
         if c.ack not in ("MAV_RESULT_ACCEPTED", "SUPERSEDED"):
             seq = self.decisions[c.idx].seq if c.role == "main" and c.idx in self.decisions \
                 else None
@@ -263,6 +290,7 @@ class StageRebuilder(ProgressRules):
             self._end_wait(self.wait_until)        # it gave up before this message came
             if self.done:
                 return
+        self.msg_t = t
         if not replay:
             self._arrival(t)
         mtype = msg.get_type()
@@ -332,16 +360,27 @@ class StageRebuilder(ProgressRules):
     def _flaggable(self, idx: int) -> bool:
         return idx not in self.deferred        # the GCS reads it after the command's ACK
 
+    def external(self, sw: Any) -> None:
+        """Another station's switch command was answered (an EXTERNAL_SWITCH event)."""
+        idx = self.open_idx
+        self.event(EXTERNAL_SWITCH, sw.describe(), self.seq_of[idx] if idx is not None else None,
+                   idx, t=sw.t)
+
     # -------------------------------------------------------------------------- outcome
     def finish(self, t_end: float) -> list[StageDecision]:
         """End of the log: book a pending command, close the open stage; the stages with their
         field-accounting costs (:func:`mission.stage_plan.flown_costs`), in flight order."""
         while self.backlog is not None:
             self._end_wait(t_end)
+        self.msg_t = max(self.msg_t, t_end)
         if self.open_idx is not None:
             self._close(self.open_idx)
         for idx in sorted(self.deferred):
             self._close(idx)
+        if self.track is not None:               # flown defended or not: the output's state
+            for i, d in self.decisions.items():
+                self.decisions[i] = stage_output(self.track, d, self.win.get(i),
+                                                 self.miss_t.get(i), self.own_sw)
         idxs = sorted(self.decisions)
         stages = [self.decisions[i] for i in idxs]
         if self.route is not None:

@@ -23,6 +23,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
+from mission.link_streams import flight_streams, request_streams
 from mission.attacker import equilibrium_attacker, fixed_attacker
 from mission.command import arm, mission_start, set_mode, takeoff
 from mission.flight_attack import FlightAttacker
@@ -520,6 +521,7 @@ def fly_scheduler(route, nodes, uniforms, attack_seqs, *, actuator=None, release
         link = open_link(v.connect_url, heartbeat_timeout=5.0)
         try:
             link.wait_ready(5.0)
+            request_streams(link, flight_streams(mission.actuator))  # as a ground station does
             upload(link, mission)
             sched = Scheduler(link, route, mission, uniforms=uniforms, release=release,
                               clock_rate=speedup)

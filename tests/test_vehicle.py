@@ -112,6 +112,24 @@ def running(wait_ready: bool = True, **kw):
     assert v.errors == []
 
 
+def statustexts(g: Gcs, seconds: float) -> list[tuple[int, str]]:
+    """(severity, text) of the STATUSTEXTs received for ``seconds``, chunks (MAVLink 2 ``id`` /
+    ``chunk_seq``, a text is complete at a chunk shorter than 50 characters) reassembled."""
+    out, parts = [], {}
+    end = time.monotonic() + seconds
+    while (left := end - time.monotonic()) > 0:
+        m = g.c.recv_match(type="STATUSTEXT", blocking=True, timeout=left)
+        if m is None:
+            continue
+        if not m.id:
+            out.append((m.severity, m.text))
+            continue
+        parts.setdefault(m.id, []).append(m.text)
+        if len(m.text) < 50:
+            out.append((m.severity, "".join(parts.pop(m.id))))
+    return out
+
+
 def wp(lat: float, lon: float, alt: float, cmd: int = NAV_WAYPOINT, frame: int = 6):
     return (frame, cmd, 0.0, 0.0, 0.0, 0.0, int(round(lat * 1e7)), int(round(lon * 1e7)), alt)
 
@@ -239,12 +257,17 @@ def test_arm_refused_during_prearm_then_accepted(autopilot, refusal):
     with running(autopilot=autopilot, prearm_seconds=0.6) as (v, connect):
         g = connect()
         t_start = time.monotonic()
-        g.c.mav.command_long_send(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
-        texts = []
-        ack = g.recv(["COMMAND_ACK", "STATUSTEXT"], cond=lambda m: m.get_type() == "COMMAND_ACK"
-                     or texts.append(m.text))
+        ack = g.command(400, 1)
         assert ack.result == refusal and not v.state().armed
-        assert any(t.startswith("PreArm:") for t in texts)
+        texts = statustexts(g, 0.5)  # the reasons follow the ACK (queued, as recorded)
+        refusals = [(sev, t) for sev, t in texts if t.startswith(("Arm", "PreArm"))]
+        if autopilot == "ardupilot":  # ArduCopter 4.7's own texts (flightlogs), severity CRITICAL
+            assert refusals and all(sev == 2 for sev, _ in refusals)
+            assert {t for _, t in refusals} <= {
+                "Arm: Accels inconsistent", "Arm: Gyros inconsistent", "Arm: AHRS: waiting for home",
+                "Arm: Need Position Estimate", "PreArm: Need Position Estimate"}
+        else:  # 51 characters: two STATUSTEXT chunks, reassembled
+            assert [t for _, t in refusals] == ["Arming denied: Resolve system health failures first"]
         deadline = t_start + 3.0
         while (ack := g.command(400, 1)).result != ACCEPTED and time.monotonic() < deadline:
             time.sleep(0.05)  # clients must retry, as on a real vehicle
@@ -329,6 +352,9 @@ def test_full_flight_ardupilot():
                  wp(*B), wp(*C), do(DO_SET_RELAY, 0, 0), wp(lat0, lon0, 0, NAV_LAND)]
         nav = [1, 2, 4, 5, 7]
         g = connect()
+        # ArduCopter streams nothing unasked: ask as a GCS must (50 Hz positions, 10 Hz current)
+        assert g.command(511, 33, 20_000).result == ACCEPTED
+        assert g.command(511, 42, 100_000).result == ACCEPTED
         assert g.upload(items)[0].type == 0
         assert g.recv("STATUSTEXT", cond=lambda m: "Flight plan received" in m.text) is not None
         assert g.command(176, 1, 4).result == ACCEPTED  # GUIDED
@@ -370,7 +396,8 @@ def test_full_flight_ardupilot():
     assert len(t_auto) == 1 and len(t_land) == 1
     assert t_land[0] - t_auto[0] == pytest.approx(sum(legs), abs=0.01)
     st_ = v.state()
-    assert not st_.armed and st_.landed and st_.mission_state == 5
+    # ArduCopter disarmed after the landing resets the mission to item 1, still ACTIVE in AUTO
+    assert not st_.armed and st_.landed and (st_.current_seq, st_.mission_state) == (1, 3)
     assert math.hypot(*local_en(st_.lat, st_.lon, lat0, lon0)) < 0.01
 
 
@@ -646,7 +673,9 @@ def test_autopilot_jump_hold_speed_rtl_loiter_without_network():
     t = 10 / 3 + math.hypot(*eA) / 10 + 5 + 5 + math.dist(eA, eB) / 5 + math.hypot(*eB) / 5 + 10 / 3
     landed = [e.sim_time for e in ap.event_log if e.kind == "LANDED"]
     assert landed == [pytest.approx(t, rel=1e-4)]
-    assert not ap.armed and ap.on_ground and ap.mission_state() == 5
+    # disarmed after the landing: ArduCopter resets the mission to item 1 (ACTIVE in AUTO)
+    assert not ap.armed and ap.on_ground and (ap.current, ap.mission_state()) == (1, 3)
+    assert sink.texts[-1] == "Mission: 1 Takeoff"
     # LOITER_UNLIM: reached on arrival, mission complete, still flying; a forced disarm drops it
     ap.replace_mission([item(0, 16), item(1, NAV_TAKEOFF, z=10), item(2, 17, *A, 10)])
     assert ap.mission_start(0, 0)[0] == FAILED  # ArduCopter: disarmed

@@ -72,6 +72,8 @@ def running(**kw):
     try:
         assert v.wait(lambda s: s.system_status >= 3, 3.0)
         g = Gcs(v.connect_url)
+        ack = g.command(511, 33, 50_000)  # positions at 20 Hz: ArduCopter sends none unasked
+        assert ack is not None and ack.result == 0
         yield v, g
     finally:
         if g is not None:

@@ -1,0 +1,223 @@
+"""Telemetry streams as a ground station asks for them (MAVLink message-interval protocol).
+
+ArduCopter's stream rates default to 0: on a fresh link it sends only HEARTBEAT, HOME_POSITION,
+GPS_GLOBAL_ORIGIN, TIMESYNC, STATUSTEXT and the mission protocol's replies until a ground station
+asks (QGroundControl and MAVProxy ask on connect); PX4 streams by default. So before a sortie we
+ask for every message the scheduler reads, at the rate it needs, and check that each arrives:
+
+- ``MAV_CMD_SET_MESSAGE_INTERVAL`` (511) per message (param1 = id, param2 = interval in µs),
+  waiting for its COMMAND_ACK (re-sent with ``confirmation`` + 1 on a timeout);
+- where that is refused (UNSUPPORTED / DENIED / FAILED / no ACK), the older ``REQUEST_DATA_STREAM``
+  of the ArduPilot stream group holding the message (:data:`DATA_STREAM_OF`);
+- then the messages must *arrive*: a required one that does not within ``arrival_timeout`` s is a
+  one-line :class:`~planner.errors.LinkError` naming it (not a later "disarmed before the end").
+
+What we restore (documented choice): every interval we changed is set back to the autopilot's
+default (interval 0) when the sortie ends, by :meth:`StreamReport.restore`; ArduPilot's rates are
+per link and volatile (lost at reboot), PX4's are per MAVLink instance, so a GCS sharing PX4's
+UDP port gets its default rates back. We never ask for MISSION_ITEM_REACHED: ArduPilot sends it
+when an item is reached, and an interval for it makes ArduCopter stream ``seq = 65535`` at that
+rate (seen in ``flightlogs/arducopter-3-streams-requested.tlog``).
+
+References
+----------
+MAVLink message-interval protocol (mavlink.io/en/services/message_interval.html); ArduPilot
+``GCS_MAVLINK::handle_command_set_message_interval`` and the stream groups of
+``ArduCopter/GCS_Mavlink.cpp``.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any, Iterable
+
+from planner.errors import LinkError
+
+__all__ = ["StreamSpec", "StreamState", "StreamReport", "request_streams", "flight_streams",
+           "output_report_ids", "DATA_STREAM_OF", "MSG_NAMES"]
+
+CMD_SET_MESSAGE_INTERVAL = 511
+MSG_NAMES = {1: "SYS_STATUS", 24: "GPS_RAW_INT", 33: "GLOBAL_POSITION_INT", 36: "SERVO_OUTPUT_RAW",
+             42: "MISSION_CURRENT", 124: "GPS2_RAW", 193: "EKF_STATUS_REPORT", 230: "ESTIMATOR_STATUS",
+             245: "EXTENDED_SYS_STATE", 375: "ACTUATOR_OUTPUT_STATUS", 376: "RELAY_STATUS"}
+
+#: ArduPilot's REQUEST_DATA_STREAM group of each message (MAV_DATA_STREAM): EXTENDED_STATUS (2)
+#: carries SYS_STATUS, MISSION_CURRENT, GPS_RAW_INT, GPS2_RAW; POSITION (6) GLOBAL_POSITION_INT;
+#: RC_CHANNELS (3) SERVO_OUTPUT_RAW; EXTRA3 (12) EKF_STATUS_REPORT and, on firmware that has it,
+#: RELAY_STATUS (asked in both EXTENDED_STATUS and EXTRA3 to be sure).
+DATA_STREAM_OF = {1: (2,), 24: (2,), 42: (2,), 124: (2,), 33: (6,), 36: (3,), 193: (12,),
+                  376: (2, 12), 375: (3,)}
+_REFUSED = {1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED", 4: "FAILED"}
+
+
+@dataclass(frozen=True)
+class StreamSpec:
+    """One message a command needs: id, rate (Hz), whether the command cannot work without it,
+    and why it is needed (for the error text)."""
+
+    msg_id: int
+    rate_hz: float
+    required: bool = True
+    why: str = ""
+
+    @property
+    def name(self) -> str:
+        return MSG_NAMES.get(self.msg_id, f"message {self.msg_id}")
+
+
+@dataclass(frozen=True)
+class StreamState:
+    """How one stream was obtained: ``method`` ``"interval"`` (SET_MESSAGE_INTERVAL accepted) or
+    ``"data_stream"`` (REQUEST_DATA_STREAM fallback); ``ack`` the 511 result name; ``arrived``
+    and the wall seconds to the first message after the request (NaN if none)."""
+
+    msg_id: int
+    name: str
+    rate_hz: float
+    required: bool
+    method: str
+    ack: str
+    arrived: bool
+    first_seconds: float
+
+    def to_dict(self) -> dict:
+        import math
+
+        d = dict(self.__dict__)
+        d["first_seconds"] = None if not math.isfinite(self.first_seconds) else self.first_seconds
+        return d
+
+
+@dataclass
+class StreamReport:
+    """What :func:`request_streams` did; ``changed``: the ids whose interval we set."""
+
+    streams: tuple = ()
+    changed: tuple = ()
+    specs: tuple = ()
+    restored: bool = field(default=False)
+
+    @property
+    def missing(self) -> tuple:
+        """Names of the streams that never arrived."""
+        return tuple(s.name for s in self.streams if not s.arrived)
+
+    def arrived(self, msg_id: int) -> bool:
+        return any(s.msg_id == msg_id and s.arrived for s in self.streams)
+
+    def restore(self, link: Any) -> None:
+        """Set every interval we changed back to the autopilot's default (interval 0); one
+        send each, no ACK wait (end of sortie, also on Ctrl-C); never raises."""
+        if self.restored or link is None:
+            return
+        self.restored = True
+        for msg_id in self.changed:
+            try:
+                link.send(link.mav.command_long_encode(link.target_system, link.target_component,
+                                                       CMD_SET_MESSAGE_INTERVAL, 0, msg_id, 0,
+                                                       0, 0, 0, 0, 0))
+            except Exception:  # noqa: BLE001 - best effort at the end of a sortie
+                return
+
+
+def output_report_ids(actuator: Any) -> tuple[int, ...]:
+    """The vehicle's own report of a countermeasure output: RELAY_STATUS for a relay,
+    SERVO_OUTPUT_RAW for a servo, SERVO_OUTPUT_RAW and ACTUATOR_OUTPUT_STATUS for an actuator
+    (PX4 reports an actuator set on the output mapped to it)."""
+    kind = getattr(actuator, "kind", "relay")
+    return {"relay": (376,), "servo": (36,), "actuator": (36, 375)}.get(kind, ())
+
+
+def flight_streams(actuator: Any, *, position_hz: float = 10.0, current_hz: float = 10.0,
+                   output_hz: float = 20.0) -> list[StreamSpec]:
+    """What ``fly`` reads: GLOBAL_POSITION_INT (positions, early release), MISSION_CURRENT
+    (which stage is flown), the countermeasure output's report (switch confirmation, at
+    ``output_hz`` so the measured switch latency is not the stream's period) and SYS_STATUS."""
+    specs = [StreamSpec(33, position_hz, True, "positions and the early release"),
+             StreamSpec(42, current_hz, True, "which stage is being flown"),
+             StreamSpec(1, 1.0, False, "health")]
+    for msg_id in output_report_ids(actuator):
+        specs.append(StreamSpec(msg_id, output_hz, False, "the countermeasure switch confirmation"))
+    return specs
+
+
+def _set_interval(link: Any, msg_id: int, interval_us: float, timeout: float,
+                  retries: int) -> str:
+    """One SET_MESSAGE_INTERVAL with its ACK (re-sent with confirmation + 1); the result name."""
+    want = lambda a: int(a.command) == CMD_SET_MESSAGE_INTERVAL  # noqa: E731
+    with link.subscribe({"COMMAND_ACK"}, want) as sub:
+        for confirmation in range(retries + 1):
+            link.send(link.mav.command_long_encode(link.target_system, link.target_component,
+                                                   CMD_SET_MESSAGE_INTERVAL, confirmation,
+                                                   msg_id, interval_us, 0, 0, 0, 0, 0))
+            ack = sub.get(timeout)
+            if ack is not None:
+                return "ACCEPTED" if int(ack.result) == 0 else _REFUSED.get(int(ack.result),
+                                                                             f"RESULT_{ack.result}")
+    return "TIMEOUT"
+
+
+def _data_streams(link: Any, groups: Iterable[int], rate_hz: float) -> None:
+    for g in sorted(set(groups)):
+        link.send(link.mav.request_data_stream_encode(link.target_system, link.target_component,
+                                                      g, max(1, int(round(rate_hz))), 1))
+
+
+def request_streams(link: Any, specs: Iterable[StreamSpec], *, ack_timeout: float = 0.5,
+                    retries: int = 2, arrival_timeout: float = 3.0) -> StreamReport:
+    """Ask the vehicle for ``specs`` and check that they arrive (module docstring).
+
+    Returns
+    -------
+    StreamReport
+        One :class:`StreamState` per spec; ``changed`` lists the intervals we set.
+
+    Raises
+    ------
+    LinkError
+        A required message did not arrive within ``arrival_timeout`` s of the request
+        (one line naming it, how it was asked for and what the vehicle answered).
+    """
+    specs = list(specs)
+    names = {MSG_NAMES.get(s.msg_id, "") for s in specs} - {""}
+    first: dict[int, float] = {}
+    t0 = time.monotonic()
+
+    def seen(msg: Any) -> None:   # reader thread
+        mid = msg.get_msgId()
+        if mid not in first:
+            first[mid] = time.monotonic()
+
+    with link.subscribe(names, callback=seen):
+        acks, changed, fallback = {}, [], {}
+        for s in specs:
+            acks[s.msg_id] = _set_interval(link, s.msg_id, 1e6 / s.rate_hz, ack_timeout, retries)
+            if acks[s.msg_id] == "ACCEPTED":
+                changed.append(s.msg_id)
+            elif s.msg_id in DATA_STREAM_OF:
+                fallback[s.msg_id] = s.rate_hz
+        if fallback:
+            _data_streams(link, (g for m in fallback for g in DATA_STREAM_OF[m]), max(fallback.values()))
+        deadline = time.monotonic() + arrival_timeout
+        while time.monotonic() < deadline and any(s.msg_id not in first for s in specs):
+            time.sleep(0.01)
+    states = tuple(StreamState(s.msg_id, s.name, s.rate_hz, s.required,
+                               "data_stream" if s.msg_id in fallback else "interval",
+                               acks[s.msg_id], s.msg_id in first,
+                               first.get(s.msg_id, float("nan")) - t0 if s.msg_id in first
+                               else float("nan"))
+                   for s in specs)
+    report = StreamReport(states, tuple(changed), tuple(specs))
+    missing = [st for st, s in zip(states, specs) if s.required and not st.arrived]
+    if missing:
+        report.restore(link)
+        m, s = missing[0], next(sp for sp in specs if sp.msg_id == missing[0].msg_id)
+        how = f"MAV_CMD_SET_MESSAGE_INTERVAL {m.ack}"
+        if m.method == "data_stream":
+            how += ", then REQUEST_DATA_STREAM"
+        more = f" (also missing: {', '.join(x.name for x in missing[1:])})" if len(missing) > 1 else ""
+        raise LinkError(f"vehicle {link.target_system} ({link.autopilot_name}) sends no {m.name} "
+                        f"({m.msg_id}) within {arrival_timeout:g} s of asking for it at "
+                        f"{m.rate_hz:g} Hz ({how}); it is needed for {s.why}{more}")
+    return report
