@@ -8,7 +8,6 @@ with the job's game parameters applied (``stage_cost`` or ``r1``/``r2``/``s11``,
 
 from __future__ import annotations
 
-import inspect
 import math
 import os
 import re
@@ -217,12 +216,7 @@ def _fly(job, roadmap, route, rrd: str | None) -> dict[str, Any]:
     extra = dict(attack_edge=_edge_pair(p), attack_policy=p.get("attack_policy"),
                  physical_attack=p.get("physical_attack"))
     kwargs.update({k: v for k, v in extra.items() if v is not None})
-    try:
-        accepted = inspect.signature(fly).parameters
-    except (TypeError, ValueError):
-        accepted = {}
-    if "route" in accepted:  # fly the route this job solved (same solver, no second solve)
-        kwargs["route"] = route
+    kwargs["route"] = route  # fly the route this job solved (same solver, no second solve)
     res = fly(roadmap, **kwargs)
     d = res.to_dict() if hasattr(res, "to_dict") else dict(res)
     path = d.get("path")
