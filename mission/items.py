@@ -12,7 +12,8 @@ home (optional)       ``NAV_WAYPOINT`` at the start node, ``MAV_FRAME_GLOBAL_INT
 takeoff               ``NAV_TAKEOFF`` at the start node to the mission altitude
 stage ends            per path edge ``e``: one ``NAV_WAYPOINT`` at the end of each of its ``K_e``
                       equally spaced stages; the leg flown *to* that item is stage ``k`` of ``e``
-end action            ``NAV_LAND`` / ``NAV_RETURN_TO_LAUNCH`` / ``NAV_LOITER_UNLIM`` at the goal
+end action            ``NAV_LAND`` / ``NAV_RETURN_TO_LAUNCH`` (no position: frame 2, ``MAV_FRAME_MISSION``,
+                      the only one PX4 takes it in) / ``NAV_LOITER_UNLIM`` at the goal
 ====================  ==========================================================================
 
 With ``bake`` (one defend/no-defend boolean per stage), a DO item switching the countermeasure
@@ -353,8 +354,8 @@ def build_mission(roadmap: Any, path: Any, *, end: str = "land", actuator: Actua
     g_lat, g_lon, g_alt = float(roadmap.lat[goal]), float(roadmap.lon[goal]), float(roadmap.alt[goal])
     if end == "land":
         add(FRAME_RELATIVE_ALT_INT, NAV_LAND, (0.0, 0.0, 0.0, NAN), _deg7(g_lat), _deg7(g_lon), 0.0)
-    elif end == "rtl":
-        add(FRAME_RELATIVE_ALT_INT, NAV_RTL, (0.0, 0.0, 0.0, 0.0))
+    elif end == "rtl":  # no position: MAV_FRAME_MISSION, the only frame PX4 takes it in
+        add(FRAME_MISSION, NAV_RTL, (0.0, 0.0, 0.0, 0.0))
     else:
         add(FRAME_RELATIVE_ALT_INT, NAV_LOITER_UNLIM, (0.0, 0.0, 0.0, NAN), _deg7(g_lat), _deg7(g_lon), g_alt)
     return Mission(tuple(items), stage_of_seq, start_seq, tuple(nodes), tuple(edges),

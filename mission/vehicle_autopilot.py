@@ -15,7 +15,8 @@ mode with param7 AMSL (NaN or not above home: ``default_takeoff_alt``, PX4's
 disarmed; a mission being flown cannot be cleared; the vehicle disarms by itself after a
 landing, and ArduCopter then resets the mission to its first item (MISSION_CURRENT 1,
 ``Mission: 1 Takeoff`` while in AUTO, mission state ACTIVE), as recorded in
-``arducopter-3-streams-requested.tlog``.
+``arducopter-3-streams-requested.tlog``. An accepted arming is reported as recorded:
+ArduPilot ``Arming motors``, PX4 ``Armed by external command`` (``px4-sih-simple-first3s.tlog``).
 """
 
 from __future__ import annotations
@@ -38,6 +39,9 @@ from mission.vehicle_types import (
 )
 
 AttackHook = Callable[[int, float], bool]
+#: the texts of an accepted arming (recorded; PX4 ends the texts it also reports as events
+#: with a tab, so a ground station with the events protocol can drop them)
+ARDUPILOT_ARMED, PX4_ARMED = "Arming motors", "Armed by external command\t"
 
 
 class Sink(Protocol):
@@ -179,7 +183,7 @@ class Autopilot(MissionExecution):
     # ----------------------------------------------------------------- commands
     def arm(self, arm: bool, force: bool = False) -> tuple[int, tuple[str, ...]]:
         """``MAV_CMD_COMPONENT_ARM_DISARM``; returns (MAV_RESULT, STATUSTEXTs: why not, or
-        ArduPilot's ``Arming motors``)."""
+        ArduPilot's ``Arming motors`` / PX4's ``Armed by external command``)."""
         ardupilot = self.p.name == "ardupilot"
         if arm:
             if self.armed:
@@ -195,7 +199,7 @@ class Autopilot(MissionExecution):
             self.armed = True
             self.event("ARMED")
             self._apply_mode()
-            return MAV_RESULT_ACCEPTED, (("Arming motors",) if ardupilot else ())
+            return MAV_RESULT_ACCEPTED, ((ARDUPILOT_ARMED,) if ardupilot else (PX4_ARMED,))
         if not self.armed:
             return MAV_RESULT_ACCEPTED, ()
         if not self.on_ground and not force:

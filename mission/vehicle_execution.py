@@ -8,6 +8,12 @@ DO items; NAV_LAND / NAV_RETURN_TO_LAUNCH end with a touchdown and an automatic 
 NAV_LOITER_UNLIM holds for ever and completes the mission; DO_JUMP repeats (param2, -1 =
 for ever); NAV_WAYPOINT param1 / NAV_LOITER_TIME hold before the item counts as reached.
 
+Texts, as recorded (``tests/data/flightlogs``): ArduPilot announces every item it starts
+(``Mission: 2 WP``, AP_Mission ``start_command``) and every NAV_WAYPOINT reached
+(``Reached command #2``); PX4 says ``Executing Mission`` when it starts flying the mission and
+``Climb to 50.0 meters above home`` when a takeoff item starts on the ground (PX4's texts end
+with a tab: they are also events).
+
 Attack hook (paper Sec. II, the edge-game's stopping state: detection happens when the
 action pair {Defend, Attack} is played): ``attack(seq, sim_time)`` is evaluated once when
 the leg to NAV item ``seq`` starts; if it is true, the vehicle reports
@@ -25,7 +31,7 @@ from typing import TYPE_CHECKING
 from mission.vehicle_types import (
     DO_CHANGE_SPEED, DO_JUMP, DO_SET_ACTUATOR, DO_SET_RELAY, DO_SET_SERVO, MAV_RESULT_ACCEPTED,
     NAV_DELAY, NAV_LAND, NAV_LOITER_TIME, NAV_LOITER_UNLIM, NAV_RETURN_TO_LAUNCH, NAV_TAKEOFF,
-    NAV_WAYPOINT, SEV_CRITICAL, SEV_INFO, SEV_WARNING, StoredItem, is_nav_command,
+    NAV_WAYPOINT, SEV_CRITICAL, SEV_INFO, SEV_WARNING, StoredItem, command_name, is_nav_command,
 )
 
 if TYPE_CHECKING:
@@ -45,6 +51,8 @@ class MissionExecution(_Base):
             self.kin.hold(None, ("hold",)) if not self.on_ground else self.kin.stop()
             return
         self.started = True
+        if self.p.name == "px4" and self.armed:
+            self.sink.statustext(SEV_INFO, "Executing Mission\t")
         self._start_from(max(self.current, self.p.first_item))
 
     def _nav_at_or_after(self, seq: int) -> int | None:
@@ -62,6 +70,7 @@ class MissionExecution(_Base):
                 self._finish_mission()
                 return
             it = self.items[seq]
+            self._announce(it)
             if is_nav_command(it.command):
                 self._set_current(seq)
                 self._start_nav(it)
@@ -71,6 +80,14 @@ class MissionExecution(_Base):
                 self._set_current(ahead)
             seq = self._do_item(it)
         self._finish_mission()
+
+    def _announce(self, it: StoredItem) -> None:
+        """The text an item's start gets (module docstring)."""
+        if self.p.name == "ardupilot":
+            self.sink.statustext(SEV_INFO, f"Mission: {it.seq} {command_name(it.command)}")
+        elif it.command == NAV_TAKEOFF and self.on_ground:
+            _, _, up = self._target(it)
+            self.sink.statustext(SEV_INFO, f"Climb to {up:.1f} meters above home\t")
 
     def _do_item(self, it: StoredItem) -> int:
         seq, c = it.seq, it.command
@@ -154,6 +171,8 @@ class MissionExecution(_Base):
         self.last_reached = seq
         self.event("REACHED", seq)
         self.sink.item_reached(seq)
+        if self.p.name == "ardupilot" and self.items[seq].command == NAV_WAYPOINT:
+            self.sink.statustext(SEV_INFO, f"Reached command #{seq}")
         self._end_attack()
 
     def _finish_mission(self) -> None:

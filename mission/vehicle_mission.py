@@ -18,23 +18,24 @@ Quirks imitated (field notes, "Flight stacks"):
   servo, jump, hold times), stores altitudes in cm and frames without ``_INT`` (6->3, 5->0,
   11->10), reads DO items back in frame 0 with x/y/z 0, and refuses DO_SET_ACTUATOR; PX4 keeps
   NaN yaw (wrapped to 0..360 otherwise), drops unused params of NAV items, reads frames with
-  ``_INT`` (3->6, 0->5; without on a legacy MISSION_REQUEST), and refuses DO items in global
-  frames, NAV items in MAV_FRAME_MISSION and NAV_LOITER_TURNS. Commands the model does not
-  cover are stored as sent. The executed mission is the stored one.
+  ``_INT`` (3->6, 0->5; without on a legacy MISSION_REQUEST), and refuses DO items and the
+  NAV items without a position (NAV_RETURN_TO_LAUNCH, NAV_DELAY) in global frames, the other
+  NAV items in MAV_FRAME_MISSION, and NAV_LOITER_TURNS (``parse_mavlink_mission_item``).
+  Commands the model does not cover are stored as sent. The executed mission is the stored one.
 - ArduPilot: item 0 is home (the uploaded one is ignored; a download shows the current home
   in frame 0 / AMSL). PX4: item 0 is a normal item.
 - During boot a ``MISSION_COUNT`` gets ``MAV_MISSION_NO_SPACE``, as does one above the
   capacity; the old mission stays.
-- Not imitated: PX4 refuses NAV_RETURN_TO_LAUNCH in a global frame (``parse_mavlink_mission_item``
-  takes it in MAV_FRAME_MISSION only), but :func:`mission.items.build_mission` sends it in frame
-  6; the vehicle stores it as sent (:data:`_LENIENT`).
 - An item with a wrong seq gets ``MAV_MISSION_INVALID_SEQUENCE`` and the transfer stays open;
   the request is re-sent after ``request_resend`` s without an item; an idle upload is
   cancelled after ``upload_timeout`` s (``MAV_MISSION_OPERATION_CANCELLED``); a new
   ``MISSION_COUNT`` from the same peer restarts the upload; another peer gets
   ``MAV_MISSION_DENIED`` while an upload is open. An unsupported command (e.g. DO_SET_RELAY
   on PX4) or frame aborts the upload with ``MAV_MISSION_UNSUPPORTED`` / ``_UNSUPPORTED_FRAME``.
-- Every accepted upload is followed by a STATUSTEXT.
+- ArduPilot follows every accepted upload with the STATUSTEXT ``Flight plan received`` and
+  announces MIS_TOTAL (PARAM_VALUE, index 65535) each time a stored item raises it, as
+  recorded (``arducopter-2-verify-relaxed-no-streams.tlog``); PX4 says nothing
+  (``px4-sih-simple-first3s.tlog``).
 
 pymavlink 2.4.50's dialect has no ``opaque_id`` in MISSION_COUNT / MISSION_ACK, so plan ids
 are not supported (0, as the spec allows).
@@ -63,14 +64,9 @@ MAV_MISSION_ACCEPTED, MAV_MISSION_ERROR, MAV_MISSION_UNSUPPORTED_FRAME = 0, 1, 2
 MAV_MISSION_UNSUPPORTED, MAV_MISSION_NO_SPACE = 3, 4
 MAV_MISSION_INVALID_PARAM5_X, MAV_MISSION_INVALID_PARAM6_Y, MAV_MISSION_INVALID_PARAM7 = 10, 11, 12
 MAV_MISSION_INVALID_SEQUENCE, MAV_MISSION_DENIED, MAV_MISSION_OPERATION_CANCELLED = 13, 14, 15
+MAV_PARAM_TYPE_INT16 = 4
 
 Peer = tuple[int, int]
-
-#: (personality, command) refusals of :func:`mission.storage.refusal` not imitated: PX4 answers
-#: NAV_RETURN_TO_LAUNCH in frame 6 with UNSUPPORTED (inferred from mavlink_mission.cpp, not
-#: observed) and ``build_mission(end="rtl")`` sends exactly that.
-_LENIENT = frozenset({("px4", 20)})
-
 
 @dataclass
 class _Upload:
@@ -79,6 +75,7 @@ class _Upload:
     last_rx: float
     last_req: float
     received: list[StoredItem] = field(default_factory=list)
+    mis_total: int = 0  # ArduPilot's MIS_TOTAL as the items are written (home included)
 
     @property
     def expected(self) -> int:
@@ -141,8 +138,7 @@ class MissionServer:
         if it.command not in self.p.mission_commands:
             return MAV_MISSION_UNSUPPORTED
         refused = storage.refusal(it, self.p.name, int_mode=is_int)
-        if refused is not None and not (refused == MAV_MISSION_UNSUPPORTED
-                                        and (self.p.name, it.command) in _LENIENT):
+        if refused is not None:
             return refused
         if it.frame not in FRAMES_SUPPORTED:
             return MAV_MISSION_UNSUPPORTED_FRAME
@@ -174,7 +170,7 @@ class MissionServer:
             return it  # replaced by home on download
         try:
             return storage.stored_form(it, self.p.name, int_mode=is_int)
-        except storage.StorageError:  # not modelled (or a lenient refusal): as sent
+        except storage.StorageError:  # not modelled: as sent
             pass
         if self.p.name == "ardupilot" and math.isfinite(it.z) and abs(it.z) < 2e7:
             return replace(it, z=storage.ardupilot_alt(it.z))  # int32 cm, as for every location
@@ -240,7 +236,7 @@ class MissionServer:
             self._ack(peer, MAV_MISSION_ACCEPTED)
             self.ap.replace_mission([])
             return
-        self._up = _Upload(peer, count, now, now)
+        self._up = _Upload(peer, count, now, now, mis_total=max(1, len(self.ap.items)))
         self._request(self._up, now)
 
     def _on_item(self, m, is_int: bool, peer: Peer, now: float) -> None:
@@ -266,14 +262,27 @@ class MissionServer:
                                            f"rejected, result {error}")
             return
         up.received.append(self._stored(item, is_int))
+        grown = self.p.name == "ardupilot" and item.seq >= up.mis_total
+        up.mis_total = max(up.mis_total, item.seq + 1)
         if up.expected < up.count:
             self._request(up, now)
+            if grown:
+                self._announce_total(up.mis_total)
             return
         self._up = None
         self._last_done = (peer, up.count, now)
         self._ack(peer, MAV_MISSION_ACCEPTED)
         self.ap.replace_mission(up.received)
-        self.v.statustext(SEV_INFO, f"Flight plan received ({up.count} items)")
+        if self.p.name == "ardupilot":
+            self.v.statustext(SEV_INFO, "Flight plan received")
+            if grown or up.count < up.mis_total:
+                self._announce_total(up.count)
+
+    def _announce_total(self, total: int) -> None:
+        """ArduPilot: MIS_TOTAL changed (``AP_Mission`` adds each new item to storage as it
+        arrives and saves the count), announced as an unsolicited PARAM_VALUE: INT16, index
+        65535 (recorded: 2, 3, ... 9 while 9 items are uploaded, the last after the ACK)."""
+        self.v.param_server.announce("MIS_TOTAL", float(total), MAV_PARAM_TYPE_INT16)
 
     def _int_mode(self, peer: Peer, is_int: bool) -> None:
         """PX4's ``_int_mode``: set by MISSION_ITEM_INT / _REQUEST_INT, cleared by the legacy ones."""

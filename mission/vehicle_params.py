@@ -201,6 +201,13 @@ class ParamServer:
             self._apply(name)
         return value
 
+    def announce(self, name: str, value: float, param_type: int) -> None:
+        """An unsolicited PARAM_VALUE (``param_index`` 65535) for a value the autopilot changed
+        itself, e.g. ArduPilot's MIS_TOTAL during an upload (:mod:`mission.vehicle_mission`;
+        announced only, not in the table)."""
+        self.v.mav.param_value_send(name.encode("ascii"), float32(value), param_type,
+                                    len(self.values), 65535)
+
     def _send(self, index: int) -> None:
         name = list(self.values)[index]
         ptype = self.type_of(name)

@@ -3,9 +3,10 @@
 Recorded behaviour (``/work/shared/flightlogs``):
 
 - ArduCopter 4.7 (``arducopter-2-verify-relaxed-no-streams.tlog``): its stream rates default to
-  0, so a fresh link carries only HEARTBEAT (1 Hz), TIMESYNC (every 10 s), HOME_POSITION and
-  GPS_GLOBAL_ORIGIN (when home is set, when it arms, on request), STATUSTEXT and the mission
-  protocol's replies (MISSION_ACK, MISSION_ITEM_REACHED). Everything else only after a GCS asks:
+  0, so a fresh link carries only HEARTBEAT (1 Hz), TIMESYNC (every 10 s simulated),
+  HOME_POSITION and GPS_GLOBAL_ORIGIN (when home is set, when it arms, on request), STATUSTEXT,
+  PARAM_VALUE (MIS_TOTAL as an upload stores items) and the mission protocol's replies
+  (MISSION_ACK, MISSION_ITEM_REACHED). Everything else only after a GCS asks:
   ``MAV_CMD_SET_MESSAGE_INTERVAL`` (511; interval in µs, -1 off, 0 the default, which is off)
   per message, or the older ``REQUEST_DATA_STREAM`` per stream group (:data:`DATA_STREAMS`,
   from ``ArduCopter/GCS_Mavlink.cpp``), or ``MAV_CMD_REQUEST_MESSAGE`` (512) once. Asked for,
@@ -19,7 +20,9 @@ Recorded behaviour (``/work/shared/flightlogs``):
 Default intervals are wall-clock seconds (a GCS's link timeouts keep their meaning at any
 speedup); the recorded SITL rates are simulated-time rates (SITL at speedup 5 sends 5 HEARTBEATs
 a wall second), which this vehicle imitates for *requested* intervals only (divided by the
-speed-up, at most 50 Hz wall), so a sortie sees as many positions per leg at any speed-up.
+speed-up, at most 50 Hz wall), so a sortie sees as many positions per leg at any speed-up, and
+for ArduPilot's TIMESYNC (every 10 s simulated: 2 wall s at speedup 5 in
+``arducopter-2-verify-relaxed-no-streams.tlog``), which is about the clock, not the link.
 """
 
 from __future__ import annotations
@@ -35,6 +38,7 @@ HEARTBEAT, SYS_STATUS, GPS_RAW_INT, GLOBAL_POSITION_INT = 0, 1, 24, 33
 SERVO_OUTPUT_RAW, MISSION_CURRENT, MISSION_ITEM_REACHED, GPS_GLOBAL_ORIGIN = 36, 42, 46, 49
 TIMESYNC, AUTOPILOT_VERSION, HOME_POSITION, EXTENDED_SYS_STATE = 111, 148, 242, 245
 ACTUATOR_OUTPUT_STATUS, RELAY_STATUS = 375, 376
+TIMESYNC_SIM_PERIOD = 10.0  # s of simulated time between ArduPilot's TIMESYNC requests
 
 MAV_DATA_STREAM_ALL = 0
 #: ArduCopter's REQUEST_DATA_STREAM groups (MAV_DATA_STREAM id -> the messages of the group
@@ -50,16 +54,17 @@ DATA_STREAMS: dict[int, tuple[int, ...]] = {
 
 
 def default_intervals(personality: Personality, *, streams: bool | None = None,
-                      position_hz: float = 10.0) -> dict[int, float | None]:
+                      position_hz: float = 10.0, speedup: float = 1.0) -> dict[int, float | None]:
     """Wall seconds between unasked messages (None: only on request) for a personality.
 
     ``streams`` overrides ``personality.streams_by_default`` (True: also stream the
-    telemetry PX4 sends unasked; False: only HEARTBEAT, and ArduPilot's TIMESYNC).
+    telemetry PX4 sends unasked; False: only HEARTBEAT, and ArduPilot's TIMESYNC, which goes
+    every 10 s of *simulated* time: ``10 / speedup`` wall seconds, as recorded at speedup 5).
     """
     streams = personality.streams_by_default if streams is None else bool(streams)
     out: dict[int, float | None] = {HEARTBEAT: 1.0}
     if personality.name == "ardupilot":
-        out[TIMESYNC] = 10.0
+        out[TIMESYNC] = TIMESYNC_SIM_PERIOD / max(1.0, float(speedup))
     if streams:
         out.update({SYS_STATUS: 1.0, EXTENDED_SYS_STATE: 1.0, MISSION_CURRENT: 1.0,
                     GLOBAL_POSITION_INT: 1.0 / position_hz})

@@ -71,7 +71,8 @@ class Telemetry:
             ACTUATOR_OUTPUT_STATUS: self.actuator_output_status,
             AUTOPILOT_VERSION: self.autopilot_version,
         }
-        defaults = default_intervals(self.ap.p, streams=streams_by_default, position_hz=pos_hz)
+        defaults = default_intervals(self.ap.p, streams=streams_by_default, position_hz=pos_hz,
+                                     speedup=speedup)
         self.streams = StreamScheduler(self.senders, defaults, data_streams=self.ardupilot,
                                        speedup=speedup)
 

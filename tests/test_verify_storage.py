@@ -140,8 +140,9 @@ def test_ardupilot_conversions_from_ap_mission_source():
     assert s(183, (9, 1900.7, 5, 5), frame=2).params == (9.0, 1900.0, 0.0, 0.0)
     assert s(177, (3, -1, 7, 7), frame=2).params == (3.0, -1.0, 0.0, 0.0)  # int16 -1 = for ever
     assert s(178, (1, 7.5, 40, 9), frame=2).params == (1.0, 7.5, 40.0, 0.0)
-    rtl = s(20, (1, 2, 3, 4), frame=6, x=5, y=5, z=5)
-    assert rtl.params == (0.0,) * 4 and (rtl.frame, rtl.x, rtl.y, rtl.z) == (0, 0, 0, 0.0)
+    for frame in (6, 2):   # no position: the frame is neither checked nor kept
+        rtl = s(20, (1, 2, 3, 4), frame=frame, x=5, y=5, z=5)
+        assert rtl.params == (0.0,) * 4 and (rtl.frame, rtl.x, rtl.y, rtl.z) == (0, 0, 0, 0.0)
     assert [s(16, frame=f).frame for f in (6, 3, 5, 0, 2, 11, 10)] == [3, 3, 0, 0, 0, 10, 10]
     assert s(16, z=10.013).z == pytest.approx(10.01, abs=1e-6)              # int32 cm, truncated
     assert s(16, z=-0.019).z == pytest.approx(-0.01, abs=1e-6)              # toward zero
@@ -256,10 +257,16 @@ def test_embedded_vehicles_store_and_refuse_like_the_autopilots():
     px = [replace(it, seq=i) for i, it in enumerate(items[1:]) if it.command not in (181, 183)]
     res, got, _ = vehicle_readback("px4", px, None)
     assert res.verified and [field_diffs(g, stored_form(i, 12)) for g, i in zip(got, px)] == [[]] * len(px)
-    rtl = item(20, seq=len(px), frame=6, x=0, y=0, z=0)      # build_mission(end="rtl") sends frame 6
-    assert storage.refusal(rtl, "px4") == MissionResult.UNSUPPORTED   # what PX4's source says ...
-    res, got, _ = vehicle_readback("px4", px + [rtl], None)             # ... not imitated (_LENIENT)
-    assert res.verified and field_diffs(got[-1], rtl) == []
+    rtl = item(20, seq=len(px), frame=6, x=0, y=0, z=0)
+    assert storage.refusal(rtl, "px4") == MissionResult.UNSUPPORTED   # PX4: MAV_FRAME_MISSION only
+    with pytest.raises(TransferError) as ei:
+        vehicle_readback("px4", px + [rtl], None)                       # and so does the vehicle
+    assert ei.value.result == MissionResult.UNSUPPORTED
+    rtl = replace(rtl, frame=2)                                         # as build_mission sends it
+    res, got, _ = vehicle_readback("px4", px + [rtl], None)
+    assert res.verified and field_diffs(got[-1], rtl) == [] and got[-1].frame == 2
+    res, got, _ = vehicle_readback("ardupilot", items + [replace(rtl, seq=len(items))], None)
+    assert res.verified and (got[-1].command, got[-1].frame) == (20, 0)  # ArduPilot: frame 0
     for cmd, p in ((181, (0, 1, 0, 0)), (183, (9, 1900, 0, 0))):
         with pytest.raises(TransferError) as ei:
             vehicle_readback("px4", px + [item(cmd, p, seq=len(px), frame=2, x=0, y=0, z=0)], None)
