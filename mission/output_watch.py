@@ -17,17 +17,25 @@ scheduler watches what the vehicle reports of the output itself:
 :class:`OutputWatch` keeps every change of the reported state with its arrival time
 (``time.monotonic()``); :meth:`OutputWatch.confirm` answers "when did the vehicle first report
 the state ``on`` in ``[start, end]``" for a stage, from which the scheduler records the measured
-switch latency (stage start -> output reported).
+switch latency (stage start -> output reported). :func:`stage_confirmation` is the rule that
+turns it into a stage's ``confirmed`` / ``switch_latency`` (the live scheduler's and the .tlog
+rebuild's, :mod:`replay.tlog_confirm`), :func:`unconfirmed_text` the ``UNCONFIRMED`` event's text.
 """
 
 from __future__ import annotations
 
 import bisect
+import math
 import threading
 import time
 from typing import Any
 
-__all__ = ["OutputWatch", "report_types"]
+__all__ = ["OutputWatch", "report_types", "stage_confirmation", "unconfirmed_text",
+           "CONFIRM_GRACE"]
+
+#: s after a stage's close within which a report still confirms it, once the flight is over
+#: (a report that arrived just after a short stage closed)
+CONFIRM_GRACE = 0.1
 
 
 def report_types(actuator: Any, channel: int | None = None) -> frozenset:
@@ -126,3 +134,27 @@ class OutputWatch:
                 if s == on:
                     return t
         return None
+
+
+def stage_confirmation(watch: OutputWatch, on: bool, start: float, end: float,
+                       detected: bool) -> tuple[bool, float]:
+    """``(confirmed, switch_latency)`` of a stage commanded ``on`` at ``start`` (its decision),
+    judged on the reports ``watch`` has up to ``end`` (its close; + :data:`CONFIRM_GRACE` once
+    the flight is over).
+
+    Confirmed, with the latency ``t - start``, when a report at ``t`` in ``[start, end]`` shows
+    the state ``on``; else confirmed (latency NaN) when the stage defended (``on``) and the
+    vehicle reported a detection during it (``detected``): the countermeasure was on too briefly
+    for the stream; else not confirmed (NaN). The caller records it only where ``watch``
+    can confirm and the stage was not missed, and does not judge a confirmed stage again.
+    """
+    at = watch.confirm(on, start, end)
+    if at is not None:
+        return True, at - start
+    return (True, math.nan) if on and detected else (False, math.nan)
+
+
+def unconfirmed_text(types: frozenset, on: bool) -> str:
+    """The ``UNCONFIRMED`` event's text: the report ``types`` never showed the state ``on``."""
+    return (f"{'/'.join(sorted(types))} never showed the countermeasure {'on' if on else 'off'} "
+            "during the stage")

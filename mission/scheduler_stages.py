@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING, Any
 from .attacker import nominal_cell
 from .flight import StageDecision
 from .items import is_nav_command
+from .output_watch import CONFIRM_GRACE, stage_confirmation, unconfirmed_text
 from .stage_plan import decide, flown_costs, stage_costs
 
 if TYPE_CHECKING:
@@ -278,33 +279,28 @@ class StageBook(ProgressRules, _Base):
 
     def _confirm(self, idx: int, grace: float = 0.0) -> None:
         """Was the commanded state reported by the vehicle during stage ``idx`` (up to its close
-        + ``grace`` s)? Records ``confirmed`` and the measured ``switch_latency``."""
+        + ``grace`` s)? Records ``confirmed`` and the measured ``switch_latency``
+        (:func:`mission.output_watch.stage_confirmation`, the rule the .tlog rebuild applies)."""
         d, watch = self.decisions[idx], self.watch
         if watch is None or not watch.can_confirm or d.missed or d.confirmed:
             return
         start = self.t0 + d.t
-        at = watch.confirm(d.defend, start, self._closed_at.get(idx, time.monotonic()) + grace)
-        if at is None and d.defend and d.detected and self.stage_hook is None:
-            # on too briefly for the stream (stopping state at once): the vehicle's own
-            # DETECTED report says the countermeasure was on when the attack came
-            self.decisions[idx] = replace(d, confirmed=True)
-            return
-        self.decisions[idx] = replace(d, confirmed=at is not None,
-                                      switch_latency=math.nan if at is None else at - start)
+        end = self._closed_at.get(idx, time.monotonic()) + grace
+        ok, lat = stage_confirmation(watch, d.defend, start, end,
+                                     d.detected and self.stage_hook is None)
+        self.decisions[idx] = replace(d, confirmed=ok, switch_latency=lat)
 
     def _flag_unconfirmed(self) -> None:
         """End of the flight: a stage whose switch the vehicle never showed is flagged (once);
-        a report that arrived just after a short stage closed still counts (0.1 s)."""
+        a report that arrived just after a short stage closed still counts (CONFIRM_GRACE)."""
         if self._unconfirmed_flagged or self.watch is None or not self.watch.can_confirm:
             return
         self._unconfirmed_flagged = True
         for i in sorted(self.decisions):
-            self._confirm(i, grace=0.1)
+            self._confirm(i, grace=CONFIRM_GRACE)
             d = self.decisions[i]
             if d.confirmed is False:      # (the note stays the scheduler's own, as rebuilt)
-                want = "on" if d.defend else "off"
-                self.event("UNCONFIRMED", f"{'/'.join(sorted(self.watch.types))} never showed the "
-                           f"countermeasure {want} during the stage", d.seq, i)
+                self.event("UNCONFIRMED", unconfirmed_text(self.watch.types, d.defend), d.seq, i)
 
     def _after_cost(self, idx: int) -> float:
         p, k = self.keys[idx]

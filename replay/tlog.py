@@ -21,7 +21,9 @@ both directions. :func:`tlog_to_flight` checks the framing (a cut or damaged fil
 - the countermeasure output's real state per stage (:mod:`replay.tlog_outputs`): switches by
   any station accepted by the vehicle (another station's are ``EXTERNAL_SWITCH`` events) and
   the vehicle's own report of the output (RELAY_STATUS, SERVO_OUTPUT_RAW,
-  ACTUATOR_OUTPUT_STATUS), which wins over commands.
+  ACTUATOR_OUTPUT_STATUS), which wins over commands;
+- whether that report showed each stage's commanded state (``confirmed``, ``switch_latency``,
+  ``UNCONFIRMED`` events), by the live scheduler's rule (:mod:`replay.tlog_confirm`).
 
 The result is a :class:`mission.flight.FlightResult`, so it compares field by field with the
 live record and :func:`replay.flight.record_flight` records it (:func:`convert_tlog`).
@@ -38,6 +40,7 @@ import numpy as np
 
 from mission.flight import FlightResult
 from .errors import ReplayError
+from .tlog_confirm import report_watch
 from .tlog_mission import (MATCH_TOLERANCE, SWITCH_COMMANDS, command_params, infer_actuator,
                            mission_from_items, parse_actuator_spec)
 from .tlog_outputs import OutputTrack, addressed_to, own_gcs
@@ -204,7 +207,9 @@ def tlog_to_flight(path: str | os.PathLike, roadmap: Any = None, *, mission: Any
                                         actuator=act, tolerance=tolerance, source=p)
     t0 = msgs[0][0]
     track = OutputTrack(msgs, mission.actuator, (vsys, vcomp), own, t0)
-    rb = StageRebuilder(mission, names, route, t0, silence=silence, track=track)
+    t_fly = msgs[min(start, len(msgs) - 1)][0] - t0       # the output's channel then (PX4)
+    watch = report_watch(msgs, mission.actuator, (vsys, vcomp), track.channel_at(t_fly), t0)
+    rb = StageRebuilder(mission, names, route, t0, silence=silence, track=track, watch=watch)
     if np.isfinite(t_up):
         rb.event("UPLOADED", f"{len(items)} items accepted", t=t_up - t0)
     _replay(rb, msgs[start:], t0, vsys, own, _AUTOPILOTS.get(autopilot, f"autopilot {autopilot}"),

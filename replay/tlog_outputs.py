@@ -139,6 +139,8 @@ class OutputTrack:
     ----------
     reports : (t, on) of every report that says something about the output
     external : :class:`Switch` of every answered switch command of another station
+    mapped : (t, channel) of every change of the output channel that reports the output (PX4:
+        ``PWM_MAIN_FUNCn``), after the one it starts with (:meth:`channel_at`)
     (``t`` in seconds from ``t0``, the log's time of the record's t = 0)
     """
 
@@ -147,6 +149,7 @@ class OutputTrack:
         self.reports: list[tuple[float, bool]] = []
         self.external: list[Switch] = []
         self.channel = actuator.index if actuator.kind == "servo" else None
+        self._channel0, self.mapped = self.channel, []
         self._state: bool | None = None
         pending: dict[tuple, tuple] = {}
         for t, m in msgs:
@@ -165,7 +168,10 @@ class OutputTrack:
                     self.reports.append((t, on))
                     self._state = on
             elif mtype == "PARAM_VALUE":
+                before = self.channel
                 self._mapping(m)
+                if self.channel != before:
+                    self.mapped.append((t, self.channel))
         elif mtype in ("COMMAND_LONG", "COMMAND_INT") and \
                 int(m.command) in SWITCH_COMMANDS and addressed_to(m, self.vehicle):
             pending[src + (int(m.command),)] = (t, command_params(m))
@@ -234,6 +240,10 @@ class OutputTrack:
         return v > _PWM_MID if a.on > a.off else v < _PWM_MID
 
     # -------------------------------------------------------------------------- questions
+    def channel_at(self, t: float) -> int | None:
+        """The output channel that reported the output at time ``t`` (None: none)."""
+        return next((ch for tc, ch in reversed(self.mapped) if tc <= t), self._channel0)
+
     def _reports_in(self, a: float, b: float) -> list:
         i, j = bisect.bisect_right(self._times, a), bisect.bisect_right(self._times, b)
         return self.reports[i:j]

@@ -14,7 +14,10 @@ vehicle messages that arrive meanwhile are handled after the ACK, as it did.
 Only our own ground station's commands are stage decisions. Whether a stage was flown defended
 is then the output's state during it (:class:`replay.tlog_outputs.OutputTrack`): the decision,
 our release, another station's accepted switch, and the vehicle's own report of the output,
-which wins over commands. A stage missed meanwhile keeps the state the output had.
+which wins over commands. A stage missed meanwhile keeps the state the output had. Whether
+the vehicle's report showed each stage's commanded state (``confirmed``, ``switch_latency``,
+``UNCONFIRMED`` events) follows the live scheduler's rule (:mod:`replay.tlog_confirm`). The
+commands and their ACKs are booked by :class:`replay.tlog_commands.CommandBook`.
 """
 
 from __future__ import annotations
@@ -31,19 +34,20 @@ from mission.flight import FlightEvent, StageDecision
 from mission.items import NAV_LOITER_UNLIM
 from mission.scheduler_stages import ProgressRules, noticed_silence
 
-from .tlog_mission import SWITCH_COMMANDS, Command, ack_name, off_leg
+from .tlog_commands import CommandBook
+from .tlog_confirm import confirm_stages
+from .tlog_mission import Command, off_leg
 from .tlog_outputs import EXTERNAL_SWITCH, stage_output
 
 __all__ = ["StageRebuilder"]
 
 _REPORT = re.compile(r"^(ATTACK|DETECTED) seq=(\d+)")
 _ARMED = 128
-_IN_PROGRESS = 5
 _NAN = math.nan
 OFF_LEG_NOTE = 50.0        # m: as the live scheduler, a note when a stage starts off its leg
 
 
-class StageRebuilder(ProgressRules):
+class StageRebuilder(CommandBook, ProgressRules):
     """Replays the scheduler's bookkeeping on a tlog's messages (module docstring).
 
     Parameters
@@ -60,11 +64,14 @@ class StageRebuilder(ProgressRules):
     command_wait : seconds from a stage's start to its command, at most
     track : :class:`~replay.tlog_outputs.OutputTrack` of the countermeasure output (None: the
         stages' states are the decisions)
+    watch : :class:`mission.output_watch.OutputWatch` holding the vehicle's reports of the output
+        (:func:`replay.tlog_confirm.report_watch`): confirms the stages' switches (None: nothing
+        reports the output, ``confirmed`` stays None)
     """
 
     def __init__(self, mission: Any, names: tuple, route: Any, t0: float, *,
                  silence: float = 2.0, retries: int = 3, command_timeout: float = 1.5,
-                 command_wait: float = 0.5, track: Any = None):
+                 command_wait: float = 0.5, track: Any = None, watch: Any = None):
         self.mission, self.names, self.route, self.t0 = mission, names, route, float(t0)
         self.silence, self.retries = float(silence), int(retries)
         self.cmd_timeout, self.cmd_wait = float(command_timeout), float(command_wait)
@@ -103,6 +110,10 @@ class StageRebuilder(ProgressRules):
         self.win: dict[int, list] = {}            # stage -> [decision in effect, closed, start]
         self.miss_t: dict[int, float] = {}        # missed stage -> when it was booked
         self.own_sw: list[tuple] = []             # (t, on) of our own booked switches
+        self.watch = watch
+        self.sent: dict[int, float] = {}          # stage -> first send of its command
+        self.closed_detected: dict[int, bool] = {}    # stage -> detected when it closed
+        self.done_at: float | None = None         # the scheduler was done then
 
     # -------------------------------------------------------------------------- bookkeeping
     def event(self, kind: str, text: str = "", seq: int | None = None,
@@ -176,6 +187,7 @@ class StageRebuilder(ProgressRules):
             self.deferred.discard(idx)
             self._apply_flags(idx)
         d = self.decisions[idx]
+        self.closed_detected.setdefault(idx, d.detected)
         if idx in self.win and self.win[idx][1] is None:
             self.win[idx][1] = self.msg_t
         if not d.closed:
@@ -191,94 +203,8 @@ class StageRebuilder(ProgressRules):
 
     def _finish(self, completed: bool, message: str) -> None:
         self.done, self.completed, self.message = True, bool(completed), message
+        self.done_at = self.now
         self.event("COMPLETE" if completed else "INCOMPLETE", message)
-
-    # -------------------------------------------------------------------------- commands
-    def gcs_command(self, t: float, msg: Any) -> None:
-        """A COMMAND_LONG the GCS sent (only countermeasure commands matter here)."""
-        if int(msg.command) not in SWITCH_COMMANDS or self.done and self.end_off != "pending":
-            return
-        new = Command(t, msg, "", None, self.mission.actuator)
-        c = self.cmd
-        if c is not None and c.ack is None and new.key == c.key and \
-                int(getattr(msg, "confirmation", 0)) > 0:
-            c.sends += 1                           # a retry of the command being waited for
-            c.last, self.wait_until = t, t + (t - c.t) / (c.sends - 1)
-            return
-        if c is not None or self.wait_idx is None:
-            self._end_wait(t)
-        idx, role = self.open_idx, "other"
-        if self.end_off == "pending" and idx is None:
-            role = "end"
-        elif self.wait_idx is not None:
-            idx, role = self.wait_idx, "main"
-        elif idx is not None and self.live:
-            role = "release" if self.decisions[idx].release is None else "other"
-        new.role, new.idx = role, idx
-        self.cmd, self.wait_idx, self.wait_until = new, None, t + self.cmd_timeout
-        if self.backlog is None:
-            self.backlog, self.wait_start = [], t
-
-    def _ack(self, t: float, msg: Any) -> None:
-        c = self.cmd
-        if c is None or c.ack is not None or int(msg.command) != c.command:
-            return
-        if int(msg.result) == _IN_PROGRESS:          # the scheduler waits 4 timeouts more
-            step = (c.last - c.t) / (c.sends - 1) if c.sends > 1 else self.cmd_timeout
-            self.wait_until = t + 4 * step
-            return
-        c.ack, c.seconds = ack_name(int(msg.result)), t - c.t
-        self._end_wait(t)
-
-    def _end_wait(self, t: float) -> None:
-        """The GCS stopped waiting (ACK, give-up, or no command came): book the command, apply
-        the flags of the stage it was for, then read the messages that came meanwhile."""
-        c, backlog, waited = self.cmd, self.backlog, self.wait_idx
-        self.cmd, self.backlog, self.wait_idx, self.wait_start = None, None, None, None
-        self.now = max(self.now, t)              # the scheduler reads on from here
-        self.free_since = max(self.free_since, t)
-        if c is not None:
-            self._book(c)
-        for idx in (waited, c.idx if c is not None and c.role == "main" else None):
-            if idx is not None and idx in self.deferred:
-                self.deferred.discard(idx)
-                self._apply_flags(idx)
-        for tm, m in backlog or ():
-            self.vehicle(tm, m, replay=True)
-
-    def _book(self, c: Command) -> None:
-        if c.ack is None:
-            c.ack = "SUPERSEDED" if c.mc_changed and c.sends <= self.retries else "TIMEOUT"
-        t = c.t + c.seconds if math.isfinite(c.seconds) else self.now    # it took effect then
-        if c.role == "main" and c.idx in self.decisions:
-            self.decisions[c.idx] = replace(self.decisions[c.idx], command=c.text, ack=c.ack,
-                                            attempts=c.sends, ack_seconds=c.seconds, defend=c.on)
-            if c.idx in self.win:
-                self.win[c.idx][0] = t
-            if c.ack != "SUPERSEDED":
-                self.cm_on = c.on
-                self.own_sw.append((t, c.on))
-        elif c.role == "release" and c.idx in self.decisions:
-            self.decisions[c.idx] = replace(self.decisions[c.idx], release=c.text,
-                                            release_ack=c.ack)
-            self.cm_on = False
-            self.own_sw.append((t, False))
-        elif c.role == "end":
-            self.cm_on, self.end_off = False, "done"
-            self.own_sw.append((t, False))
-            lat, lon, alt, vt = self.pos
-            self.events.insert(self._end_at, FlightEvent(
-                max(self.now, c.last), "END_OFF",
-                f"{c.text} {c.ack}: countermeasure off for the end action", None, None, None, vt,
-                lat, lon, alt))
-        else:
-            self.cm_on = c.on
-            self.own_sw.append((t, c.on))
-        if c.ack not in ("MAV_RESULT_ACCEPTED", "SUPERSEDED"):
-            seq = self.decisions[c.idx].seq if c.role == "main" and c.idx in self.decisions \
-                else None
-            self.event("COMMAND_FAILED", f"{c.text}: {c.ack} after {c.sends} send(s)", seq,
-                       t=max(self.now, c.last))
 
     # -------------------------------------------------------------------------- telemetry
     def vehicle(self, t: float, msg: Any, *, replay: bool = False) -> None:
@@ -377,6 +303,7 @@ class StageRebuilder(ProgressRules):
             self._close(self.open_idx)
         for idx in sorted(self.deferred):
             self._close(idx)
+        confirm_stages(self, self.watch, self.msg_t)      # of the commanded states
         if self.track is not None:               # flown defended or not: the output's state
             for i, d in self.decisions.items():
                 self.decisions[i] = stage_output(self.track, d, self.win.get(i),

@@ -10,10 +10,16 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 from PIL import Image
+
+try:
+    from test_tlog import latency_agrees, output_reports
+except ImportError:  # pragma: no cover
+    from tests.test_tlog import latency_agrees, output_reports
 
 pytestmark = pytest.mark.timeout(180)
 
@@ -21,7 +27,8 @@ ROOT = Path(__file__).resolve().parents[1]
 SIMPLE = ROOT / "missions" / "simple.json"
 COMPARED = ("path_index", "edge", "edge_index", "stage", "seq", "detections",
             "defend_probability", "defend", "stopped", "source", "command", "ack", "attempts",
-            "release", "release_ack", "closed", "attack", "detected", "cost", "note", "missed")
+            "release", "release_ack", "closed", "attack", "detected", "cost", "note", "missed",
+            "confirmed")
 
 
 def run_cli(*args, timeout=120):
@@ -62,6 +69,13 @@ def test_tlog_replay_gives_the_flight_fly_reported(flown):
                 assert b[key] == pytest.approx(a[key], rel=1e-12), key
             else:
                 assert b[key] == a[key], (a["seq"], key)
+    # switch latencies (JSON null: none) within test_tlog.LATENCY_TOL (see there)
+    reports, sends = output_reports(str(tlog), live["actuator"])
+    for a, b in zip(live["stages"], flight["stages"]):
+        assert (a["switch_latency"] is None) == (b["switch_latency"] is None), a["seq"]
+        if a["switch_latency"] is not None:
+            assert latency_agrees(SimpleNamespace(**a), SimpleNamespace(**b), reports, sends), \
+                (a["seq"], a["switch_latency"], b["switch_latency"])
     assert flight["cost"] == pytest.approx(live["cost"])
     assert flight["completed"] == live["completed"] and flight["backend"] == "tlog"
     # the text form says what it did in one line

@@ -41,9 +41,56 @@ SIMPLE = ROOT / "missions" / "simple.json"
 FAST = dict(boot_seconds=0.05, prearm_seconds=0.05)
 FIELDS = ("path_index", "edge", "edge_nodes", "stage", "seq", "detections", "defend_probability",
           "defend", "stopped", "source", "command", "ack", "attempts", "release", "release_ack",
-          "closed", "attack", "detected", "cost", "note")
+          "closed", "attack", "detected", "cost", "note", "confirmed")
 KINDS = ("ATTACK", "DETECTED", "STOP", "MISSED", "REACHED", "COMPLETE", "INCOMPLETE",
-         "COMMAND_FAILED", "END_OFF", "LINK_LOST", "LINK_RESTORED", "ARMED", "DISARMED")
+         "COMMAND_FAILED", "END_OFF", "LINK_LOST", "LINK_RESTORED", "ARMED", "DISARMED",
+         "UNCONFIRMED")
+#: switch_latency, live against rebuilt: within 20 ms. Both end at the same report's arrival
+#: (the .tlog's wall-clock stamp and the live watch's time.monotonic() are taken one after the
+#: other on the link's reader thread); both start at the live decision, which the scheduler
+#: takes on its own clock between the arrival of the stage's MISSION_CURRENT and the send of its
+#: command, and which the log does not hold (the rebuild takes the send: about a millisecond
+#: off, more on a loaded machine). Where a report already showing the commanded state arrived in
+#: that gap, the log cannot say whether it came before the decision (latency_agrees).
+LATENCY_TOL = 0.020
+_SWITCHES = (181, 183, 187)          # DO_SET_RELAY, DO_SET_SERVO, DO_SET_ACTUATOR
+
+
+def output_reports(tlog: str, actuator: str) -> tuple[list, list]:
+    """Independent reading of a tlog: (t, on) of the vehicle's reports of the countermeasure
+    (``relay:N``: RELAY_STATUS bit N with its present bit; ``servo:C:ON:OFF``: SERVO_OUTPUT_RAW
+    servoC nearer ON) and the times our station (255) sent a switch command; t from the first
+    message the rebuild reads (its t = 0)."""
+    from replay.tlog_read import read_messages
+
+    msgs = read_messages(tlog)
+    t0, kind, spec = msgs[0][0], actuator.split(":")[0], actuator.split(":")[1:]
+    reports, sends = [], []
+    for t, m in msgs:
+        mtype = m.get_type()
+        if mtype == "RELAY_STATUS" and kind == "relay" and m.present >> int(spec[0]) & 1:
+            reports.append((t - t0, bool(m.on >> int(spec[0]) & 1)))
+        elif mtype == "SERVO_OUTPUT_RAW" and kind == "servo":
+            pwm, on, off = getattr(m, f"servo{spec[0]}_raw"), float(spec[1]), float(spec[2])
+            reports.append((t - t0, abs(pwm - on) < abs(pwm - off)))
+        elif mtype == "COMMAND_LONG" and m.get_srcSystem() == 255 and m.command in _SWITCHES:
+            sends.append(t - t0)
+    return reports, sends
+
+
+def latency_agrees(live, rebuilt, reports: list, sends: list) -> bool:
+    """The live and the rebuilt switch_latency of a stage agree within LATENCY_TOL, or the log
+    cannot tell which report came first after the live decision: one already showing the
+    commanded state arrived within the decision's window (from the stage's MISSION_CURRENT,
+    the rebuilt ``t``, to its command's send, at least LATENCY_TOL: a baked stage has no
+    command); one side may then count that one, the other the next one showing it."""
+    diff = abs(live.switch_latency - rebuilt.switch_latency)
+    if diff <= LATENCY_TOL:
+        return True
+    lo = rebuilt.t
+    hi = max([lo + LATENCY_TOL] + [t for t in sends if lo <= t <= lo + 0.5][:1])
+    shows = [t for t, on in reports if on == live.defend and t >= lo]
+    return len(shows) > 1 and shows[0] <= hi and diff <= shows[1] - shows[0] + LATENCY_TOL
 
 
 @pytest.fixture(scope="module")
@@ -51,8 +98,9 @@ def route():
     return planner.solve(planner.load_roadmap(str(SIMPLE)))
 
 
-def assert_same_flight(live, rebuilt):
-    """The reconstruction equals the live record on everything the wire carries."""
+def assert_same_flight(live, rebuilt, tlog: str | None = None):
+    """The reconstruction equals the live record on everything the wire carries (with the
+    ``tlog``: the switch latencies too, see LATENCY_TOL)."""
     assert rebuilt.path == live.path and rebuilt.edges == live.edges
     assert len(rebuilt.stages) == len(live.stages)
     for a, b in zip(live.stages, rebuilt.stages):
@@ -64,6 +112,13 @@ def assert_same_flight(live, rebuilt):
                 assert va == vb, (a.seq, f, va, vb)
         assert b.off_leg == pytest.approx(a.off_leg, abs=1e-3, nan_ok=True)
         assert math.isnan(b.draw)                    # the scheduler's uniforms are not on the wire
+        assert math.isnan(b.switch_latency) == math.isnan(a.switch_latency), a.seq
+    if tlog is not None:
+        reports, sends = output_reports(tlog, live.actuator)
+        bad = [(a.seq, a.switch_latency, b.switch_latency)
+               for a, b in zip(live.stages, rebuilt.stages)
+               if math.isfinite(a.switch_latency) and not latency_agrees(a, b, reports, sends)]
+        assert not bad, bad
     key = lambda r: [(e.kind, e.seq, e.path_index, e.stage) for e in r.events if e.kind in KINDS]
     assert key(rebuilt) == key(live)
     assert rebuilt.cost == pytest.approx(live.cost)
@@ -98,9 +153,15 @@ def flights(route, tmp_path_factory):
 def test_reconstruction_equals_the_live_record(flights, route, name):
     live, tlog, _ = flights[name]
     rebuilt = tlog_to_flight(tlog, SIMPLE)
-    assert_same_flight(live, rebuilt)
+    assert_same_flight(live, rebuilt, tlog)
     assert rebuilt.backend == "tlog" and rebuilt.sample.nodes == live.sample.nodes
     assert rebuilt.actuator == live.actuator and rebuilt.baked == live.baked
+    if name == "px4":                # no output mapped to actuator set 1: nothing can confirm
+        assert all(d.confirmed is None for d in rebuilt.stages)
+    else:                            # the vehicle's report showed every switch
+        assert all(d.confirmed for d in rebuilt.stages)
+        assert any(math.isfinite(d.switch_latency) for d in rebuilt.stages)
+    assert "UNCONFIRMED" not in {e.kind for e in rebuilt.events}
     if name == "baked":
         assert all(d.source == "baked" and d.command.startswith("mission item")
                    for d in rebuilt.stages)
@@ -156,7 +217,7 @@ def test_link_loss_missed_and_late_stages(route, tmp_path, speedup, cut):
             p.close()
     assert live.missed, "the cut produced no missed stage"
     rebuilt = tlog_to_flight(tlog, SIMPLE, silence=0.5)
-    assert_same_flight(live, rebuilt)
+    assert_same_flight(live, rebuilt, str(tlog))
     assert len(rebuilt.link_losses) == len(live.link_losses)
     for (a, b), (c, d) in zip(live.link_losses, rebuilt.link_losses):
         assert d - c > 0.5 and d - c == pytest.approx(b - a, abs=0.1)
@@ -331,7 +392,12 @@ def test_scripted_tlog_stage_by_stage(route, tmp_path):
                   ("STOP", 2, 0, 1), ("REACHED", 2, 0, 1), ("MISSED", 4, 0, 3),
                   ("COMMAND_FAILED", 5, None, None), ("COMMAND_FAILED", 6, None, None),
                   ("ATTACK", 7, 1, 3), ("REACHED", 7, 1, 3), ("REACHED", 8, None, None),
-                  ("COMPLETE", None, None, None)]
+                  ("COMPLETE", None, None, None), ("UNCONFIRMED", 3, 0, 2),
+                  ("UNCONFIRMED", 5, 1, 1), ("UNCONFIRMED", 6, 1, 2), ("UNCONFIRMED", 7, 1, 3)]
+    # no RELAY_STATUS in this log: as live, no stage's switch was shown by the vehicle (seq 2
+    # defended and its DETECTED says the countermeasure was on; seq 4 was missed)
+    assert [d.confirmed for d in r.stages] == [True, False, None, False, False, False]
+    assert all(math.isnan(d.switch_latency) for d in r.stages)
     failed = [e.text for e in r.events if e.kind == "COMMAND_FAILED"]
     assert failed == [f"{off}: TIMEOUT after 4 send(s)", f"{on}: MAV_RESULT_FAILED after 1 send(s)"]
     # positions from the scheduler's start to the end of the mission (t = 0.5 .. 9.0 s)

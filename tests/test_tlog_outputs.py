@@ -44,10 +44,10 @@ from replay.tlog_outputs import OutputTrack, own_gcs, switch_value
 
 try:
     from test_flight_recorder import rows
-    from test_tlog import Script
+    from test_tlog import Script, output_reports
 except ImportError:  # pragma: no cover
     from tests.test_flight_recorder import rows
-    from tests.test_tlog import Script
+    from tests.test_tlog import Script, output_reports
 
 os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil  # noqa: E402
@@ -306,6 +306,15 @@ def test_arducopter_stages_follow_relay_status(route, tmp_path):
     assert [d.cost for d in r.stages] == [c for c, _ in flown_costs(route, r.edges, outs)]
     assert r.cost == pytest.approx(140.0) and r.completed
     assert all(d.note == "" for d in r.stages)
+    # every switch confirmed, its latency from our command's send to the first RELAY_STATUS
+    # showing the commanded state (independent reading of the log)
+    reports, sends = output_reports(str(path), "relay:0")
+    assert all(d.confirmed for d in r.stages)
+    for d in r.stages:
+        sent = min(t for t in sends if t >= d.t)
+        shown = min(t for t, on in reports if t >= sent and on == truth[d.seq])
+        assert d.switch_latency == pytest.approx(shown - sent, abs=1e-6), d.seq
+        assert 0 < d.switch_latency < 0.2
     bare = tlog_to_flight(without_reports(path, tmp_path / "bare.tlog"), SIMPLE, route=route)
     assert [(d.defend, d.cost) for d in bare.stages] == [(d.defend, d.cost) for d in r.stages]
 
@@ -358,6 +367,15 @@ def test_px4_actuator_output_report(route, tmp_path):
     unmapped = tlog_to_flight(px4_variant(tmp_path, "unmapped.tlog", False, True), SIMPLE,
                               route=route)
     assert [d.defend for d in unmapped.stages] == commanded
+    # the switches confirmed by output 6's report, as the live scheduler judges them; without
+    # an output mapped to the actuator set nothing can confirm (None, no event)
+    assert [d.confirmed for d in r.stages] == [d.confirmed for d in unmapped.stages] == [None] * 6
+    assert [d.confirmed for d in stuck.stages] == [not c for c in commanded]
+    assert [(e.seq, e.text) for e in stuck.events if e.kind == "UNCONFIRMED"] == [
+        (d.seq, "ACTUATOR_OUTPUT_STATUS/SERVO_OUTPUT_RAW never showed the countermeasure on "
+         "during the stage") for d, c in zip(stuck.stages, commanded) if c]
+    assert all(d.confirmed and d.switch_latency > 0 for d in moved.stages)
+    assert not [e for f in (r, moved, unmapped) for e in f.events if e.kind == "UNCONFIRMED"]
 
 
 # -- (a) a real flight with a second ground station ------------------------------------------------
@@ -466,6 +484,8 @@ def test_second_station_switches_the_relay_in_flight(route, tmp_path):
         assert [(d.command, d.ack, d.release) for d in r.stages] == \
             [(d.command, d.ack, d.release) for d in live.stages], name
         assert r.stages[k].note.startswith("flown defended"), (name, r.stages[k].note)
+        if name != "command":      # the vehicle showed our commands (before the other's switch)
+            assert [d.confirmed for d in r.stages] == [d.confirmed for d in live.stages], name
         ext = [e for e in r.events if e.kind == "EXTERNAL_SWITCH"]
         if name == "reports":                 # our link never saw the other station's command
             assert not ext and "no command in the log" in r.stages[k].note
