@@ -1,8 +1,8 @@
 """Mission upload benchmark (not a test): our pymavlink uploader vs MAVSDK's, and a lossy link.
 
 1. 1000-item upload on loopback to mavsdk's autopilot-side MissionRawServer (an independent
-   vehicle), ``--repeat`` times each, our ``mission.transfer.upload`` and MAVSDK's
-   ``MissionRaw.upload_mission`` (``mission.transfer_mavsdk``) in the same run, no verify; prints
+   vehicle), ``--repeat`` times each, our ``mission.link.mission_transfer.upload`` and MAVSDK's
+   ``MissionRaw.upload_mission`` (``mission.link.mission_transfer_mavsdk``) in the same run, no verify; prints
    median/min seconds, ms per item and the ratio ours / mavsdk.
 2. ``--loss-items`` items through tests/lossproxy.py's LossProxy at ``--loss`` drop each
    direction (+5 % duplicates, 5 % reordered) to the spec-following ScriptedVehicle, verify on,
@@ -28,10 +28,10 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 
-from mission import transfer_mavsdk as tm  # noqa: E402
-from mission.items import MissionItem  # noqa: E402
-from mission.link import open_link  # noqa: E402
-from mission.transfer import upload  # noqa: E402
+import mission.link.mission_transfer_mavsdk as tm  # noqa: E402
+from mission.link.items import MissionItem  # noqa: E402
+from mission.link.connection import open_link  # noqa: E402
+from mission.link.mission_transfer import upload  # noqa: E402
 
 from lossproxy import LossProxy, ScriptedVehicle, free_udp_port  # noqa: E402
 

@@ -11,8 +11,8 @@ from __future__ import annotations
 from pathlib import Path
 
 import planner
-from mission.batch import run_batch
-from mission.sortie import simulate
+from mission.batch.files import run_batch
+from mission.flight.simulate import simulate
 
 HERE = Path(__file__).resolve().parent
 

@@ -67,7 +67,7 @@ class LinkError(SecureRouteError):
 class TransferError(SecureRouteError):
     """A mission transfer failed or was refused.
 
-    ``result`` is a :class:`mission.results.MissionResult` (wire ``MAV_MISSION_RESULT`` codes
+    ``result`` is a :class:`mission.link.results.MissionResult` (wire ``MAV_MISSION_RESULT`` codes
     plus local ones such as ``TIMEOUT``); ``mission_type`` is the ``MAV_MISSION_TYPE``.
     """
 
@@ -82,7 +82,7 @@ class TransferError(SecureRouteError):
 class CommandError(SecureRouteError):
     """A COMMAND_LONG was refused or never acknowledged.
 
-    ``command`` is the MAV_CMD id; ``result`` a :class:`mission.results.MavResult`
+    ``command`` is the MAV_CMD id; ``result`` a :class:`mission.link.results.MavResult`
     (``MAV_RESULT`` codes plus ``TIMEOUT``).
     """
 
@@ -95,7 +95,7 @@ class CommandError(SecureRouteError):
 
 
 class VehicleError(SecureRouteError, ValueError):
-    """The embedded simulated vehicle (``mission.vehicle``) cannot start as asked: bad listen URL
+    """The embedded simulated vehicle (``mission.vehicle.sim``) cannot start as asked: bad listen URL
     (not loopback, not a listening form), port in use, bad option (personality, speedup, key)."""
 
     exit_code = 2

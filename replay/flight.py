@@ -1,9 +1,9 @@
 """Rerun recordings of flights: live through the observer protocol, or after the fact.
 
-:class:`FlightRecorder` implements :class:`mission.flight.FlightObserver` (``on_plan``,
-``on_position``, ``on_stage``, ``on_event``, ``on_finish``): given to :func:`mission.fly.fly` it
+:class:`FlightRecorder` implements :class:`mission.flight.records.FlightObserver` (``on_plan``,
+``on_position``, ``on_stage``, ``on_event``, ``on_finish``): given to :func:`mission.flight.fly.fly` it
 logs the flight as it goes (``--spawn``: into a loopback viewer). :func:`record_flight` makes the
-same recording from a finished :class:`mission.flight.FlightResult` (``fly --rrd``) or from what
+same recording from a finished :class:`mission.flight.records.FlightResult` (``fly --rrd``) or from what
 :func:`replay.tlog.tlog_to_flight` rebuilt from a telemetry log.
 
 Everything is logged on two timelines: ``flight_time`` (duration, seconds since the flight
@@ -44,7 +44,7 @@ _LEVELS = {"ATTACK": "ERROR", "DETECTED": "WARN", "INCOMPLETE": "ERROR", "TIMEOU
 
 
 def event_level(kind: str) -> str:
-    """TextLog level of a :class:`mission.flight.FlightEvent` kind: ATTACK -> ERROR, DETECTED ->
+    """TextLog level of a :class:`mission.flight.records.FlightEvent` kind: ATTACK -> ERROR, DETECTED ->
     WARN, failures WARN/ERROR, REACHED DEBUG, everything else INFO."""
     return _LEVELS.get(str(kind), "INFO")
 
@@ -77,7 +77,7 @@ def _edge_text(d: Any) -> str:
 
 
 class FlightRecorder:
-    """Log a flight into a rerun recording (a :class:`mission.flight.FlightObserver`).
+    """Log a flight into a rerun recording (a :class:`mission.flight.records.FlightObserver`).
 
     Parameters
     ----------
@@ -387,7 +387,7 @@ def record_flight(result: Any, route: Any = None, *, rrd: str | os.PathLike | No
 
     Parameters
     ----------
-    result : mission.flight.FlightResult (or the record :func:`replay.tlog.tlog_to_flight` makes)
+    result : mission.flight.records.FlightResult (or the record :func:`replay.tlog.tlog_to_flight` makes)
     route : planner.route.SecureRoute (default ``result.route``; None: no plan content)
     rrd, spawn, viewer : where to record (see :class:`FlightRecorder`).
 
@@ -425,3 +425,12 @@ def record_flight(result: Any, route: Any = None, *, rrd: str | os.PathLike | No
         rec.close()
     return rec.recording
 
+
+def _register() -> None:
+    """``fly(rrd=...)`` records with :func:`record_flight` (the flight room cannot import us)."""
+    import mission.flight.records as records
+
+    records.default_recorder = lambda result, rrd: record_flight(result, rrd=rrd)
+
+
+_register()

@@ -57,11 +57,11 @@ def record_simulation(sim: Any, route: Any, rrd: str | os.PathLike | None = None
                       spawn: bool = False, viewer: ViewerProcess | None = None,
                       max_sorties: int = MAX_SORTIES, bins: int | None = None
                       ) -> SimulationRecording:
-    """Record a Monte Carlo batch (:func:`mission.sortie.simulate`) next to its plan.
+    """Record a Monte Carlo batch (:func:`mission.flight.simulate.simulate`) next to its plan.
 
     Parameters
     ----------
-    sim : mission.sortie.SimulationResult
+    sim : mission.flight.simulate.SimulationResult
     route : planner.route.SecureRoute it was played on
     rrd : file to write; spawn / viewer : stream to a loopback viewer
     max_sorties : sorties whose cost is logged one by one

@@ -25,7 +25,7 @@ both directions. :func:`tlog_to_flight` checks the framing (a cut or damaged fil
 - whether that report showed each stage's commanded state (``confirmed``, ``switch_latency``,
   ``UNCONFIRMED`` events), by the live scheduler's rule (:mod:`replay.tlog_confirm`).
 
-The result is a :class:`mission.flight.FlightResult`, so it compares field by field with the
+The result is a :class:`mission.flight.records.FlightResult`, so it compares field by field with the
 live record and :func:`replay.flight.record_flight` records it (:func:`convert_tlog`).
 """
 
@@ -38,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from mission.flight import FlightResult
+from mission.flight.records import FlightResult
 from .errors import ReplayError
 from .tlog_confirm import report_watch
 from .tlog_mission import (MATCH_TOLERANCE, SWITCH_COMMANDS, command_params, infer_actuator,
@@ -68,13 +68,13 @@ def _first_command(msgs: list, vsys: int, after: int = 0) -> int:
 
 def _mission_file(mission: Any, home_item: bool) -> list:
     """Items of a Mission, a sequence of MissionItem, or a .plan / QGC WPL file."""
-    from mission.items import Mission
+    from mission.link.items import Mission
 
     if isinstance(mission, Mission):
         return list(mission.items)
     if isinstance(mission, (list, tuple)):
         return list(mission)
-    from mission.files import read_plan, read_wpl
+    from mission.link.files import read_plan, read_wpl
 
     p = os.fspath(mission)
     return read_plan(p, home_item=home_item) if p.lower().endswith(".plan") else \
@@ -160,8 +160,8 @@ def tlog_to_flight(path: str | os.PathLike, roadmap: Any = None, *, mission: Any
 
     Returns
     -------
-    mission.flight.FlightResult
-        As :func:`mission.fly.fly` returns it: ``stages`` (StageDecision, ``draw`` NaN: the
+    mission.flight.records.FlightResult
+        As :func:`mission.flight.fly.fly` returns it: ``stages`` (StageDecision, ``draw`` NaN: the
         scheduler's uniforms are not on the wire), ``events``, ``positions`` (t from the first
         record of the log), ``cost`` (field accounting; NaN without a roadmap), ``route``,
         ``sample``, ``mission``; ``backend`` = "tlog", ``connect`` = the file.

@@ -14,7 +14,7 @@ import math
 from dataclasses import replace
 from typing import Any
 
-from mission.flight import FlightEvent
+from mission.flight.records import FlightEvent
 
 from .tlog_mission import SWITCH_COMMANDS, Command, ack_name
 

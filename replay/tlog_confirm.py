@@ -1,10 +1,10 @@
 """Switch confirmation of a rebuilt flight: each stage's ``confirmed`` / ``switch_latency`` and the
 ``UNCONFIRMED`` events, by the live scheduler's rule on the vehicle's reports in the log.
 
-The live scheduler (``_confirm`` / ``_flag_unconfirmed`` of :mod:`mission.scheduler_stages`)
+The live scheduler (``_confirm`` / ``_flag_unconfirmed`` of :mod:`mission.flight.stages`)
 keeps the vehicle's reports of the countermeasure output in a
-:class:`mission.output_watch.OutputWatch` (which messages, fields and thresholds:
-``OutputWatch.state_of``) and judges a stage by :func:`mission.output_watch.stage_confirmation`
+:class:`mission.link.output_watch.OutputWatch` (which messages, fields and thresholds:
+``OutputWatch.state_of``) and judges a stage by :func:`mission.link.output_watch.stage_confirmation`
 when it closes, on the reports up to its close; once the flight is over (done, or its end action
 started) it judges again each stage not confirmed, on the reports up to its close +
 ``CONFIRM_GRACE``, and a stage still not confirmed is an ``UNCONFIRMED`` event (after all the
@@ -37,7 +37,7 @@ from __future__ import annotations
 from dataclasses import replace
 from typing import Any
 
-from mission.output_watch import (CONFIRM_GRACE, OutputWatch, stage_confirmation,
+from mission.link.output_watch import (CONFIRM_GRACE, OutputWatch, stage_confirmation,
                                   unconfirmed_text)
 
 __all__ = ["report_watch", "confirm_stages", "decision_time", "UNCONFIRMED"]

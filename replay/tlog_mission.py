@@ -3,7 +3,7 @@
 ``mission_from_items(items, roadmap=...)`` matches the mission's waypoints to the roadmap's stage
 waypoints (:meth:`planner.roadmap.Roadmap.stage_waypoints`: the K_e + 1 boundaries of each edge,
 in either direction on undirected roadmaps), so that every leg gets the same (path_index, edge,
-stage) as in :func:`mission.items.build_mission` and the live recording. Without a roadmap every
+stage) as in :func:`mission.link.items.build_mission` and the live recording. Without a roadmap every
 waypoint leg is one stage of its own pseudo-edge (``edge = -1``, nodes ``wp<seq>``).
 """
 
@@ -16,10 +16,10 @@ from typing import Any
 
 import numpy as np
 
-from mission.items import (DO_SET_ACTUATOR, DO_SET_RELAY, DO_SET_SERVO, NAV_LAND,
+from mission.link.items import (DO_SET_ACTUATOR, DO_SET_RELAY, DO_SET_SERVO, NAV_LAND,
                            NAV_LOITER_UNLIM, NAV_RTL, NAV_TAKEOFF, NAV_WAYPOINT, Actuator, Mission,
                            MissionItem, StageRef, is_nav_command)
-from mission.items import FRAME_GLOBAL_INT
+from mission.link.items import FRAME_GLOBAL_INT
 from planner.geo import geodetic_to_local
 
 from .errors import ReplayError
@@ -50,7 +50,7 @@ def parse_actuator_spec(spec: str | Actuator | None) -> Actuator | None:
     ReplayError
         Not one of these forms.
     """
-    from mission.items import parse_actuator
+    from mission.link.items import parse_actuator
 
     try:
         return parse_actuator(spec)
@@ -93,7 +93,7 @@ def mission_from_items(items: Sequence[MissionItem], *, roadmap: Any = None,
                        home_item: bool = True, actuator: Actuator | None = None,
                        tolerance: float = MATCH_TOLERANCE, source: str = "tlog"
                        ) -> tuple[Mission, tuple]:
-    """A :class:`mission.items.Mission` (with its seq -> (edge, stage) map) from uploaded items.
+    """A :class:`mission.link.items.Mission` (with its seq -> (edge, stage) map) from uploaded items.
 
     Parameters
     ----------
@@ -233,7 +233,7 @@ def _rel_alt(it: MissionItem, origin_alt: float) -> float:
 
 # -- countermeasure commands as the scheduler books them -------------------------------------------
 def ack_name(code: int) -> str:
-    """``MAV_RESULT_<NAME>`` of a wire code (as ``mission.results.MavResult.wire_name``)."""
+    """``MAV_RESULT_<NAME>`` of a wire code (as ``mission.link.results.MavResult.wire_name``)."""
     return f"MAV_RESULT_{_RESULTS[int(code)]}" if int(code) in _RESULTS else "UNKNOWN"
 
 

@@ -35,7 +35,7 @@ import struct
 from dataclasses import dataclass, replace
 from typing import Any, Sequence
 
-from mission.items import DO_SET_ACTUATOR, DO_SET_RELAY, DO_SET_SERVO
+from mission.link.items import DO_SET_ACTUATOR, DO_SET_RELAY, DO_SET_SERVO
 
 from .tlog_mission import SWITCH_COMMANDS, ack_name, command_params, command_text
 

@@ -17,7 +17,7 @@ import os
 import struct
 from typing import Any
 
-from mission.items import MissionItem
+from mission.link.items import MissionItem
 
 from .errors import ReplayError
 

@@ -2,7 +2,7 @@
 replayed on what the tlog saw.
 
 :class:`StageRebuilder` follows the same rules as the live scheduler
-(:class:`mission.scheduler.Scheduler`), in the order the GCS received and sent the messages:
+(:class:`mission.flight.scheduler.Scheduler`), in the order the GCS received and sent the messages:
 ``MISSION_CURRENT`` starts the stage whose leg ends at that seq (stages jumped over are missed),
 ``MISSION_ITEM_REACHED`` closes it; the first countermeasure ``COMMAND_LONG`` of a stage is its
 decision (retries: the same command with a higher ``confirmation``), a second one its release;
@@ -30,9 +30,9 @@ from typing import Any
 
 import numpy as np
 
-from mission.flight import FlightEvent, StageDecision
-from mission.items import NAV_LOITER_UNLIM
-from mission.scheduler_stages import ProgressRules, noticed_silence
+from mission.flight.records import FlightEvent, StageDecision
+from mission.link.items import NAV_LOITER_UNLIM
+from mission.flight.progress import ProgressRules, noticed_silence
 
 from .tlog_commands import CommandBook
 from .tlog_confirm import confirm_stages
@@ -52,7 +52,7 @@ class StageRebuilder(CommandBook, ProgressRules):
 
     Parameters
     ----------
-    mission : mission.items.Mission (seq -> stage map of the flown path)
+    mission : mission.link.items.Mission (seq -> stage map of the flown path)
     names : node names along the path (``edge_nodes`` of the stages)
     route : planner.route.SecureRoute or None (P(defend), stopping state, costs)
     t0 : tlog time (s since the epoch) of the record's t = 0; every ``t`` given to the methods
@@ -64,7 +64,7 @@ class StageRebuilder(CommandBook, ProgressRules):
     command_wait : seconds from a stage's start to its command, at most
     track : :class:`~replay.tlog_outputs.OutputTrack` of the countermeasure output (None: the
         stages' states are the decisions)
-    watch : :class:`mission.output_watch.OutputWatch` holding the vehicle's reports of the output
+    watch : :class:`mission.link.output_watch.OutputWatch` holding the vehicle's reports of the output
         (:func:`replay.tlog_confirm.report_watch`): confirms the stages' switches (None: nothing
         reports the output, ``confirmed`` stays None)
     """
@@ -295,7 +295,7 @@ class StageRebuilder(CommandBook, ProgressRules):
     # -------------------------------------------------------------------------- outcome
     def finish(self, t_end: float) -> list[StageDecision]:
         """End of the log: book a pending command, close the open stage; the stages with their
-        field-accounting costs (:func:`mission.stage_plan.flown_costs`), in flight order."""
+        field-accounting costs (:func:`mission.flight.stage_plan.flown_costs`), in flight order."""
         while self.backlog is not None:
             self._end_wait(t_end)
         self.msg_t = max(self.msg_t, t_end)
@@ -311,7 +311,7 @@ class StageRebuilder(CommandBook, ProgressRules):
         idxs = sorted(self.decisions)
         stages = [self.decisions[i] for i in idxs]
         if self.route is not None:
-            from mission.stage_plan import flown_costs
+            from mission.flight.stage_plan import flown_costs
 
             outs = [(d.path_index, d.stage, d.defend, d.attack, d.detected) for d in stages]
             costs = flown_costs(self.route, self.mission.edges, outs)

@@ -1,4 +1,4 @@
-"""Tests of mission.attacker: attack sets and per-stage attack actions drawn by the attacker."""
+"""Tests of mission.flight.attacker: attack sets and per-stage attack actions drawn by the attacker."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import planner
-from mission.attacker import (ATTACK_POLICIES, Attacker, attack_distribution,
+from mission.flight.attacker import (ATTACK_POLICIES, Attacker, attack_distribution,
                               equilibrium_attacker, fixed_attacker, nominal_cell, sample_actions,
                               stop_mask)
 from planner.edge_game import solve_edge_game

@@ -16,9 +16,9 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from mission.batch import Job, job_key, jobs_from, load_batch, parse_batch
-from mission.batch_results import VOLATILE, read_rows
-from mission.batch_run import BatchInterrupted, run_batch
+from mission.batch.files import Job, job_key, jobs_from, load_batch, parse_batch
+from mission.batch.results import VOLATILE, read_rows
+from mission.batch.runner import BatchInterrupted, run_batch
 from planner.edge_game import solve_edge_game
 from planner.errors import BatchError
 
@@ -28,11 +28,11 @@ SIMPLE = MISSIONS / "simple.json"
 # W_NE and L_SEA of the paper's simple network (test_cli_plan: attacker indifference by hand)
 W_SIMPLE, L_SIMPLE = 86.648285585169, 127.75981735886
 
-# `secure-route` with the batch commands (cli.COMMAND_MODULES gets mission.cmd_batch from the
+# `secure-route` with the batch commands (cli.COMMAND_MODULES gets mission.cli.batch from the
 # lead; until then this adds it). `-c` has no main file for the worker processes to re-import.
 BOOT = ("import sys\nfrom mission import cli\n"
-        "if 'mission.cmd_batch' not in cli.COMMAND_MODULES:\n"
-        "    cli.COMMAND_MODULES = cli.COMMAND_MODULES + ('mission.cmd_batch',)\n"
+        "if 'mission.cli.batch' not in cli.COMMAND_MODULES:\n"
+        "    cli.COMMAND_MODULES = cli.COMMAND_MODULES + ('mission.cli.batch',)\n"
         "sys.exit(cli.main(sys.argv[1:]))\n")
 
 
@@ -417,7 +417,7 @@ def test_batch_fly_jobs_fly_or_fail_cleanly(tmp_path):
 
 
 def test_batch_fly_unavailable_is_a_failed_row(monkeypatch):
-    monkeypatch.setitem(sys.modules, "mission.fly", None)       # import mission.fly -> error
+    monkeypatch.setitem(sys.modules, "mission.flight.fly", None)       # import mission.flight.fly -> error
     jobs = parse_batch({"job": [{"name": "f", "roadmap": str(SIMPLE), "action": "fly"},
                                 {"name": "p", "roadmap": str(SIMPLE)}]})
     res = run_batch(jobs, workers=0)
@@ -627,7 +627,7 @@ def test_attacker_keys_bad_values_are_one_line(tmp_path, line, needle):
 def test_sitl_batch_flies_with_gps_glitches_on_a_vehicle_given_by_connect(tmp_path):
     # missions/batch-sitl.toml against the embedded vehicle (ArduPilot personality, SITL's
     # glitch parameters) given with --connect, as a user without SITL would run it
-    from mission.vehicle import Vehicle
+    from mission.vehicle.sim import Vehicle
     from planner.roadmap import load_roadmap
 
     rm = load_roadmap(SIMPLE)

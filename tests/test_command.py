@@ -1,4 +1,4 @@
-"""mission.command: COMMAND_LONG / COMMAND_ACK with retries against scripted vehicles."""
+"""mission.link.command: COMMAND_LONG / COMMAND_ACK with retries against scripted vehicles."""
 
 from __future__ import annotations
 
@@ -8,12 +8,12 @@ import time
 
 import pytest
 
-from mission.command import (arm, command_name, disarm, mission_start, request_message, send_command,
+from mission.link.command import (arm, command_name, disarm, mission_start, request_message, send_command,
                              set_message_interval, set_mode, switch_actuator, takeoff)
-from mission.items import Actuator
-from mission.link import open_link
-from mission.results import MavResult
-from mission.transfer import upload
+from mission.link.items import Actuator
+from mission.link.connection import open_link
+from mission.link.results import MavResult
+from mission.link.mission_transfer import upload
 from planner.errors import CommandError
 
 try:
@@ -234,6 +234,6 @@ def test_commands_and_upload_share_one_link():
 
 
 def _wp(i):
-    from mission.items import MissionItem
+    from mission.link.items import MissionItem
 
     return MissionItem(i, 6, 16, int(i == 0), 1, 0.0, 0.0, 0.0, 0.0, 470000000 + i, 80000000, 30.0)

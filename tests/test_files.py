@@ -1,4 +1,4 @@
-"""mission.files / mission.plan_file: QGC .plan and QGC WPL 110, checked against mavsdk's importers,
+"""mission.link.files / mission.link.plan_file: QGC .plan and QGC WPL 110, checked against mavsdk's importers,
 pymavlink's MAVWPLoader and hand-built plans in QGroundControl's format (tests/data/plans/).
 
 The numbers asserted for AltitudeMode are QGroundControl's (QGroundControlQmlGlobal.h, enum AltMode:
@@ -20,13 +20,13 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from mission import plan_file as pf
-from mission import transfer_mavsdk as tm
-from mission.files import (FenceCircle, FencePolygon, GeoFence, PlanWarning, RallyPoint, fence_items, load_plan,
+import mission.link.plan_file as pf
+import mission.link.mission_transfer_mavsdk as tm
+from mission.link.files import (FenceCircle, FencePolygon, GeoFence, PlanWarning, RallyPoint, fence_items, load_plan,
                            rally_items, read_plan, read_plan_home, read_wpl, write_plan, write_wpl)
-from mission.items import MissionItem, build_mission, is_nav_command
-from mission.link import mavlink  # noqa: F401  (sets MAVLINK20 before mavwp is imported)
-from mission.transfer import compare_items
+from mission.link.items import MissionItem, build_mission, is_nav_command
+from mission.link.connection import mavlink  # noqa: F401  (sets MAVLINK20 before mavwp is imported)
+from mission.link.mission_transfer import compare_items
 from planner.errors import MissionError
 from planner.roadmap import load_roadmap
 

@@ -1,6 +1,6 @@
 """Tests of replay.flight (FlightRecorder, record_flight) and replay.simulation.
 
-A sortie is flown on the embedded vehicle (mission.fly.fly with rrd=, and a live FlightRecorder
+A sortie is flown on the embedded vehicle (mission.flight.fly.fly with rrd=, and a live FlightRecorder
 as the observer); the .rrd files are read back with rerun's own reader (replay.summary.iter_chunks)
 and compared with the FlightResult: every countermeasure switch and attack/detection event at its
 stage, positions covering the flight (checked against an independent pymap3d conversion of the
@@ -20,7 +20,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import planner
-from mission.flight import FlightEvent, FlightResult, StageDecision
+from mission.flight.records import FlightEvent, FlightResult, StageDecision
 from replay import entities as ent
 from replay.errors import ReplayError
 from replay.flight import TRAIL_PIECE, FlightRecorder, event_level, record_flight
@@ -75,7 +75,7 @@ def route():
 def flown(route, tmp_path_factory):
     """A flight with at least one attack, a detection and a release (first seed that has them),
     recorded after the fact (rrd=) and live (observer=FlightRecorder)."""
-    from mission.fly import fly
+    from mission.flight.fly import fly
 
     tmp = tmp_path_factory.mktemp("flight")
     for seed in (3, 11, 17, 23, 29):
@@ -300,7 +300,7 @@ def test_event_levels_and_recorder_errors(tmp_path):
 
 
 def test_record_simulation_histogram_bars_and_series(route, tmp_path):
-    from mission.sortie import simulate
+    from mission.flight.simulate import simulate
     from replay.simulation import record_simulation
 
     sim = simulate(route, 3000, seed=2)

@@ -1,4 +1,4 @@
-"""``secure-route fly`` / ``simulate`` and mission.fly.fly against the embedded vehicle.
+"""``secure-route fly`` / ``simulate`` and mission.flight.fly.fly against the embedded vehicle.
 
 Checks (issue 4): a flight on the paper's network completes with every stage of the flown path
 once, in order; the vehicle's own actuator record equals the scheduler's decisions; detections
@@ -27,9 +27,9 @@ import numpy as np
 import pytest
 from pymavlink import mavutil
 
-from mission.cli import main
-from mission.fly import fly
-from mission.vehicle import Vehicle
+from mission.cli.app import main
+from mission.flight.fly import fly
+from mission.vehicle.sim import Vehicle
 from planner.roadmap import load_roadmap
 from planner.route import solve
 

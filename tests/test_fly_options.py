@@ -1,5 +1,5 @@
 """fly() as a small composition: FlightOptions grouped by concern, the flat keywords still work,
-and the steps of a sortie (mission.fly_steps.Sortie) run one by one."""
+and the steps of a sortie (mission.flight.steps.Sortie) run one by one."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mission.fly import FlightOptions, Sortie, fly
-from mission.fly_options import KEYWORDS, LinkOptions
+from mission.flight.fly import FlightOptions, Sortie, fly
+from mission.flight.options import KEYWORDS, LinkOptions
 from planner.errors import MissionError
 from planner.route import seed_streams, solve
 from planner.roadmap import load_roadmap

@@ -21,8 +21,8 @@ os.environ["MAVLINK20"] = "1"
 
 import pytest
 
-from mission.fly import fly
-from mission.vehicle import Vehicle
+from mission.flight.fly import fly
+from mission.vehicle.sim import Vehicle
 from planner.roadmap import load_roadmap
 from planner.route import solve
 

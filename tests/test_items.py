@@ -1,4 +1,4 @@
-"""mission.items: items from a path, seq -> (edge, stage) map, baked DO items, capacity check."""
+"""mission.link.items: items from a path, seq -> (edge, stage) map, baked DO items, capacity check."""
 
 from __future__ import annotations
 
@@ -10,10 +10,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mission.items import (DO_SET_ACTUATOR, DO_SET_RELAY, DO_SET_SERVO, NAV_LAND, NAV_LOITER_UNLIM, NAV_RTL,
+from mission.link.items import (DO_SET_ACTUATOR, DO_SET_RELAY, DO_SET_SERVO, NAV_LAND, NAV_LOITER_UNLIM, NAV_RTL,
                            NAV_TAKEOFF, NAV_WAYPOINT, Actuator, MissionItem, StageRef, build_mission, check_capacity,
                            default_actuator, is_nav_command)
-from mission.results import MissionResult
+from mission.link.results import MissionResult
 from planner.errors import MissionError, TransferError
 from planner.roadmap import roadmap_from_dict
 

@@ -1,6 +1,6 @@
 """The link behaves like a ground station: it asks for the streams a sortie reads, checks they
 arrive, falls back to REQUEST_DATA_STREAM, names what is missing, and restores what it changed;
-a switch is confirmed by the vehicle's own report of the output (mission.output_watch).
+a switch is confirmed by the vehicle's own report of the output (mission.link.output_watch).
 """
 
 from __future__ import annotations
@@ -19,11 +19,11 @@ os.environ["MAVLINK20"] = "1"
 import pytest
 from pymavlink import mavutil
 
-from mission.items import Actuator
-from mission.link import open_link
-from mission.link_streams import StreamSpec, flight_streams, request_streams
-from mission.output_watch import OutputWatch
-from mission.vehicle import Vehicle
+from mission.link.items import Actuator
+from mission.link.connection import open_link
+from mission.link.streams import StreamSpec, flight_streams, request_streams
+from mission.link.output_watch import OutputWatch
+from mission.vehicle.sim import Vehicle
 from planner.errors import LinkError
 
 pytestmark = pytest.mark.timeout(120)
@@ -183,7 +183,7 @@ FAST = dict(boot_seconds=0.05, prearm_seconds=0.05)
 @pytest.mark.parametrize("name,seed", [("simple", 1), ("simple", 3), ("sparse10", 2),
                                        ("timevarying", 4), ("two-detections", 5)])
 def test_embedded_ardupilot_flights_every_stage_switched_and_confirmed(name, seed):
-    from mission.fly import fly
+    from mission.flight.fly import fly
 
     r = fly(ROOT / "missions" / f"{name}.json", seed=seed, speedup=10, vehicle_options=FAST)
     assert r.completed, r.message

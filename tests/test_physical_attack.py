@@ -1,6 +1,6 @@
 """Physical attacks (``fly --physical-attack gps-glitch``): SITL's GPS glitch while attacked.
 
-Against the embedded vehicle with ArduPilot SITL's glitch parameters (mission.vehicle_params):
+Against the embedded vehicle with ArduPilot SITL's glitch parameters (mission.vehicle.params):
 the glitch is written (PARAM_SET, echoed) when an attack starts and cleared when it is detected,
 when the next stage starts and at the end; the reported positions are off the flown legs by the
 glitch exactly while it is on; with ``--connect`` the GCS-side attacker plays the same model;
@@ -22,9 +22,9 @@ import numpy as np
 import pymap3d
 import pytest
 
-from mission.fly import fly
-from mission.physical_attack import parse_offset
-from mission.vehicle import Vehicle
+from mission.flight.fly import fly
+from mission.flight.physical_attack import parse_offset
+from mission.vehicle.sim import Vehicle
 from planner.errors import CommandError, MissionError
 from planner.roadmap import load_roadmap
 from planner.route import seed_streams, solve

@@ -23,17 +23,17 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from mission.link_streams import flight_streams, request_streams
-from mission.attacker import equilibrium_attacker, fixed_attacker
-from mission.command import arm, mission_start, set_mode, takeoff
-from mission.flight_attack import FlightAttacker
-from mission.items import Actuator, build_mission
-from mission.link import mavlink, open_link
-from mission.scheduler import Scheduler
-from mission.stage_plan import (bake_decisions, decide, draw_uniforms, expected_field_cost,
+from mission.link.streams import flight_streams, request_streams
+from mission.flight.attacker import equilibrium_attacker, fixed_attacker
+from mission.link.command import arm, mission_start, set_mode, takeoff
+from mission.flight.live_attacker import FlightAttacker
+from mission.link.items import Actuator, build_mission
+from mission.link.connection import mavlink, open_link
+from mission.flight.scheduler import Scheduler
+from mission.flight.stage_plan import (bake_decisions, decide, draw_uniforms, expected_field_cost,
                                 flown_costs, stage_keys)
-from mission.transfer import upload
-from mission.vehicle import Vehicle
+from mission.link.mission_transfer import upload
+from mission.vehicle.sim import Vehicle
 from planner.edge_game import solve_edge_game
 from planner.roadmap import load_roadmap
 from planner.route import solve
@@ -89,7 +89,7 @@ class FakeSub:
 
 
 class FakeLink:
-    """Just enough of mission.link.Link: subscriptions, send; ACKs every COMMAND_LONG with
+    """Just enough of mission.link.connection.Link: subscriptions, send; ACKs every COMMAND_LONG with
     ``result`` (None: never), and ``on_send`` runs after each send."""
 
     def __init__(self, result=0, on_send=None):

@@ -1,7 +1,7 @@
-"""Tests of mission.sortie: sorties simulated without flying, and their cost accounting.
+"""Tests of mission.flight.simulate: sorties simulated without flying, and their cost accounting.
 
 Reference values: the issue's numbers for the paper's simple network (W_NE, w_e for K = 3 and 6),
-and otherwise quantities computed independently of mission.sortie: the meta-game LP value
+and otherwise quantities computed independently of mission.flight.simulate: the meta-game LP value
 (route.value), the edge-game backward recursion (route.costs.attacked, solve_edge_game) and the
 edge-game module's own forward evaluator (planner.edge_game.expected_cost).
 """
@@ -18,8 +18,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import planner
-from mission.attacker import attack_distribution, equilibrium_attacker, fixed_attacker
-from mission.sortie import (expected_edge_cost, play_edge, play_stage, simulate,
+from mission.flight.attacker import attack_distribution, equilibrium_attacker, fixed_attacker
+from mission.flight.simulate import (expected_edge_cost, play_edge, play_stage, simulate,
                             stage_cost_of, stage_matrices)
 from planner.edge_game import best_response_value, expected_cost, solve_edge_game
 from planner.errors import GameError, RoadmapError

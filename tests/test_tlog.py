@@ -21,7 +21,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import planner
-from mission.items import build_mission
+from mission.link.items import build_mission
 from replay.errors import ReplayError
 from replay.summary import summarize_rrd
 from replay.tlog import check_tlog, convert_tlog, tlog_to_flight
@@ -134,7 +134,7 @@ def assert_same_flight(live, rebuilt, tlog: str | None = None):
 @pytest.fixture(scope="module")
 def flights(route, tmp_path_factory):
     """A few flights with their tlogs: default, baked, PX4 (DO_SET_ACTUATOR), servo."""
-    from mission.fly import fly
+    from mission.flight.fly import fly
 
     tmp = tmp_path_factory.mktemp("tlog")
     out = {}
@@ -194,7 +194,7 @@ def test_link_loss_missed_and_late_stages(route, tmp_path, speedup, cut):
     """A cut of the link at stage 2: the stages flown meanwhile are missed. Whether the scheduler
     notices the silence depends on whether it was waiting for an ACK all along; the rebuilt
     record must say the same as the live one either way."""
-    from mission.fly import fly
+    from mission.flight.fly import fly
 
     proxies = []
 
@@ -239,8 +239,8 @@ def test_without_roadmap_every_leg_is_a_stage(flights):
 
 
 def test_mavsdk_upload_needs_the_mission_file(route, tmp_path):
-    from mission.files import write_plan
-    from mission.fly import fly
+    from mission.link.files import write_plan
+    from mission.flight.fly import fly
 
     tlog = tmp_path / "mavsdk.tlog"
     live = fly(SIMPLE, route=route, seed=6, speedup=100, backend="mavsdk", tlog=tlog,

@@ -1,5 +1,5 @@
 """Tests of replay.tlog_confirm: a rebuilt stage's ``confirmed`` / ``switch_latency`` and the
-``UNCONFIRMED`` events follow the live scheduler's rule (mission.output_watch.stage_confirmation).
+``UNCONFIRMED`` events follow the live scheduler's rule (mission.link.output_watch.stage_confirmation).
 
 References: (a) a real flight on the embedded vehicle through a proxy that makes RELAY_STATUS
 keep showing the relay off (a relay that is not wired: the vehicle accepts DO_SET_RELAY, its own
@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 import planner
-from mission.items import build_mission
+from mission.link.items import build_mission
 from replay.tlog import tlog_to_flight
 
 try:
@@ -86,7 +86,7 @@ class StuckRelay(LossProxy):
 def test_a_switch_the_vehicle_never_shows_is_unconfirmed_live_and_rebuilt(route, tmp_path):
     """Every defended stage: confirmed False and an UNCONFIRMED event, live and rebuilt alike;
     the undefended ones are confirmed (the report shows "off")."""
-    from mission.fly import fly
+    from mission.flight.fly import fly
 
     proxies = []
 

@@ -36,8 +36,8 @@ import numpy as np
 import pytest
 
 import planner
-from mission.items import Actuator, build_mission
-from mission.stage_plan import flown_costs
+from mission.link.items import Actuator, build_mission
+from mission.flight.stage_plan import flown_costs
 from replay import entities as ent
 from replay.tlog import convert_tlog, tlog_to_flight
 from replay.tlog_outputs import OutputTrack, own_gcs, switch_value
@@ -408,7 +408,7 @@ class SecondStation:
         self.done = threading.Event()
 
     def via(self, vehicle):
-        from mission.link import open_link
+        from mission.link.connection import open_link
 
         self.vehicle = vehicle
         self.link = link = open_link(vehicle.connect_url, source_system=254, source_component=1,
@@ -451,7 +451,7 @@ def test_second_station_switches_the_relay_in_flight(route, tmp_path):
     merged log (the other station's command with its ACK, and the RELAY_STATUS reports), from
     its command alone (reports removed) and from the reports alone (our own link's log); with
     neither, the rebuild is the live record (the ACK to 254/1 is not ours)."""
-    from mission.fly import fly
+    from mission.flight.fly import fly
 
     st = SecondStation()
     main = tmp_path / "main.tlog"

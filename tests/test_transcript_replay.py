@@ -12,7 +12,7 @@ that recorded them, 1 = the vehicle):
   upload (legacy MISSION_REQUEST first), read-back, ARM, MISSION_START; then the flight's
   DO_SET_ACTUATOR commands from ``px4-sih-simple-flight.tlog`` (every COMMAND_LONG/_ACK kept).
 
-A :class:`mission.vehicle.Vehicle` with the matching personality, the recorded HOME_POSITION as
+A :class:`mission.vehicle.sim.Vehicle` with the matching personality, the recorded HOME_POSITION as
 home, the recorded speed-up and its *real* pre-arm timeline (nothing shortened: the replay
 starts when the embedded vehicle's simulated clock reads what the real one's did at the first
 recorded message, from its TIMESYNC or ``time_boot_ms``) gets the ground station's messages of
@@ -63,8 +63,8 @@ from typing import Callable
 import pytest
 from pymavlink import mavutil
 
-from mission.transfer import compare_items, message_to_item
-from mission.vehicle import Vehicle
+from mission.link.mission_transfer import compare_items, message_to_item
+from mission.vehicle.sim import Vehicle
 
 pytestmark = pytest.mark.timeout(90)
 

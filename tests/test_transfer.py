@@ -1,4 +1,4 @@
-"""mission.link + mission.transfer (+ transfer_mavsdk): mission protocol against independent vehicles.
+"""mission.link.connection + mission.link.mission_transfer (+ transfer_mavsdk): mission protocol against independent vehicles.
 
 Vehicles: mavsdk's autopilot-side MissionRawServer (an implementation this project did not write)
 for round trips, and tests/lossproxy.py's ScriptedVehicle (spec-following, scriptable faults) for
@@ -17,11 +17,11 @@ from types import SimpleNamespace
 
 import pytest
 
-from mission import transfer_mavsdk as tm
-from mission.items import MissionItem
-from mission.link import Link, load_signing_key, open_link, parse_url
-from mission.results import MissionResult
-from mission.transfer import clear, compare_items, download, message_to_item, set_current, upload
+import mission.link.mission_transfer_mavsdk as tm
+from mission.link.items import MissionItem
+from mission.link.connection import Link, load_signing_key, open_link, parse_url
+from mission.link.results import MissionResult
+from mission.link.mission_transfer import clear, compare_items, download, message_to_item, set_current, upload
 from planner.errors import LinkError, TransferError
 
 try:
@@ -29,7 +29,7 @@ try:
 except ImportError:  # pragma: no cover
     from tests.lossproxy import LossProxy, ScriptedVehicle, free_udp_port
 
-from pymavlink import mavutil  # noqa: E402  (mission.link set MAVLINK20 first)
+from pymavlink import mavutil  # noqa: E402  (mission.link.connection set MAVLINK20 first)
 
 NAN = float("nan")
 
@@ -577,7 +577,7 @@ _f32 = st.floats(allow_nan=True, allow_infinity=False, width=32)
        st.integers(0, 1), _f32, _f32, _f32, _f32, st.integers(-2**31, 2**31 - 1), st.integers(-2**31, 2**31 - 1),
        _f32, st.integers(0, 2))
 def test_fast_payload_is_what_pymavlink_packs(seq, frame, cmd, cur, auto, p1, p2, p3, p4, x, y, z, mtype):
-    from mission.transfer_protocol import _item_payload
+    from mission.link.mission_protocol import _item_payload
 
     link = SimpleNamespace(target_system=1, target_component=190)
     it = MissionItem(seq, frame, cmd, cur, auto, p1, p2, p3, p4, x, y, z, mtype)

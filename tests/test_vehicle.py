@@ -25,9 +25,9 @@ import pytest
 from hypothesis import given, settings, strategies as st
 from pymavlink import mavutil
 
-from mission.vehicle import Vehicle, parse_listen
-from mission.vehicle_kinematics import Kinematics, SpeedLimits
-from mission.vehicle_types import Countermeasure
+from mission.vehicle.sim import Vehicle, parse_listen
+from mission.vehicle.kinematics import Kinematics, SpeedLimits
+from mission.vehicle.personality import Countermeasure
 from planner.errors import VehicleError
 
 pytestmark = pytest.mark.timeout(60)
@@ -643,14 +643,14 @@ class FakeSink:
 
 
 def item(seq, cmd, lat=0.0, lon=0.0, z=0.0, p1=0.0, p2=0.0, frame=6):
-    from mission.vehicle_types import StoredItem
+    from mission.vehicle.personality import StoredItem
     return StoredItem(seq, frame, cmd, 0, 1, p1, p2, 0.0, 0.0, int(round(lat * 1e7)),
                       int(round(lon * 1e7)), z, 0)
 
 
 def test_autopilot_jump_hold_speed_rtl_loiter_without_network():
-    from mission.vehicle_autopilot import Autopilot
-    from mission.vehicle_types import ARDUPILOT
+    from mission.vehicle.autopilot import Autopilot
+    from mission.vehicle.personality import ARDUPILOT
 
     sink = FakeSink()
     ap = Autopilot(ARDUPILOT, sink, boot_seconds=0, prearm_seconds=0)
@@ -695,7 +695,7 @@ def test_cli_main_runs_until_ctrl_c_and_writes_log(tmp_path):
     import sys
 
     log = tmp_path / "sim.json"
-    proc = subprocess.Popen([sys.executable, "-m", "mission.vehicle", "--listen", "udpin:127.0.0.1:0",
+    proc = subprocess.Popen([sys.executable, "-m", "mission.vehicle.sim", "--listen", "udpin:127.0.0.1:0",
                              "--autopilot", "px4", "--speedup", "5", "--boot-seconds", "0.05",
                              "--log", str(log)], cwd=os.path.dirname(os.path.dirname(__file__)),
                             stderr=subprocess.PIPE, text=True)
@@ -720,7 +720,7 @@ def test_cli_main_runs_until_ctrl_c_and_writes_log(tmp_path):
 
 
 def test_cli_main_refuses_non_loopback(capsys):
-    from mission.vehicle import main
+    from mission.vehicle.sim import main
 
     assert main(["--listen", "udpin:10.1.2.3:5"]) == 2
     err = capsys.readouterr().err
@@ -730,7 +730,7 @@ def test_cli_main_refuses_non_loopback(capsys):
 def test_tcp_client_that_hung_up_is_dropped():
     import socket
 
-    from mission.vehicle_address import drop_closed_client
+    from mission.vehicle.address import drop_closed_client
 
     class Conn:
         pass

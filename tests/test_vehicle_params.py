@@ -20,8 +20,8 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 import test_vehicle
-from mission.vehicle import Vehicle
-from mission.vehicle_params import ParamServer, param_name
+from mission.vehicle.sim import Vehicle
+from mission.vehicle.params import ParamServer, param_name
 
 pytestmark = pytest.mark.timeout(60)
 

@@ -35,8 +35,8 @@ import pytest
 from pymavlink import mavutil
 
 import test_vehicle
-from mission.param import param_name
-from mission.vehicle import Vehicle
+from mission.link.param import param_name
+from mission.vehicle.sim import Vehicle
 
 pytestmark = pytest.mark.timeout(90)
 

@@ -1,4 +1,4 @@
-"""Mission verify against what ArduPilot / PX4 really store (mission.storage, compare_items, vehicle).
+"""Mission verify against what ArduPilot / PX4 really store (mission.link.storage, compare_items, vehicle).
 
 Ground truth: the MISSION_ITEM_INTs uploaded (src 255) and read back after MISSION_REQUEST_LIST
 (src 1) in tlogs recorded against ArduCopter 4.7 SITL and PX4 SITL (tests/data/flightlogs/,
@@ -22,13 +22,13 @@ import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 from pymavlink import mavutil
 
-from mission import storage
-from mission.items import MissionItem
-from mission.link import open_link
-from mission.results import MissionResult
-from mission.storage import stored_form
-from mission.transfer import compare_items, download, message_to_item, upload
-from mission.vehicle import Vehicle
+import mission.link.storage as storage
+from mission.link.items import MissionItem
+from mission.link.connection import open_link
+from mission.link.results import MissionResult
+from mission.link.storage import stored_form
+from mission.link.mission_transfer import compare_items, download, message_to_item, upload
+from mission.vehicle.sim import Vehicle
 from planner.errors import TransferError
 
 pytestmark = pytest.mark.timeout(120)

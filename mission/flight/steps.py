@@ -1,0 +1,364 @@
+"""The steps of one sortie (:func:`mission.flight.fly.fly`), each a method of :class:`Sortie` that can
+be read and tested alone: :meth:`~Sortie.plan` (solve, draw the path, the uniforms) ->
+:meth:`~Sortie.open_link` (the embedded vehicle or ``connect``) -> :meth:`~Sortie.prepare`
+(streams, output report, physical attack probe) -> :meth:`~Sortie.upload` ->
+:meth:`~Sortie.start` (arm, take off, start the mission) -> :meth:`~Sortie.schedule` (the live
+countermeasure scheduler) -> :meth:`~Sortie.close` (GPS glitch off, parameters and stream rates
+restored, links closed) -> :meth:`~Sortie.result` (the :class:`~mission.flight.records.FlightResult`).
+:meth:`Sortie.run` chains them, with the Ctrl-C and error paths.
+"""
+
+from __future__ import annotations
+
+import secrets
+import time
+from typing import Any
+
+import numpy as np
+
+from planner.errors import LinkError, MissionError
+
+from mission.flight.records import Fanout, FlightEvent, FlightResult, notify
+from mission.flight.live_attacker import attacker_model
+from mission.flight.options import FlightOptions
+from mission.link.items import AUTOPILOT_ARDUPILOT, AUTOPILOT_PX4, build_mission, default_actuator, parse_actuator
+from mission.flight.session import open_vehicle_link, prepare_telemetry, reconnector, shutdown, switch_off_once
+from mission.flight.physical_attack import PHYSICAL_ATTACKS, GpsGlitch, parse_offset
+from mission.flight.stage_plan import bake_decisions, draw_uniforms, expected_field_cost
+
+__all__ = ["Sortie", "FlightInterrupted", "DEFAULT_SPEEDUP", "actuator_spec"]
+
+#: Speed-up of the embedded vehicle when none is given: the paper's network flies in ~10 s.
+DEFAULT_SPEEDUP = 10.0
+_PERSONALITY_ID = {"ardupilot": AUTOPILOT_ARDUPILOT, "px4": AUTOPILOT_PX4}
+
+
+class FlightInterrupted(KeyboardInterrupt):
+    """Ctrl-C during :func:`fly`: ``result`` is the record so far, ``message`` one line."""
+
+    def __init__(self, message: str, result: FlightResult | None = None):
+        super().__init__(message)
+        self.message = message
+        self.result = result
+
+
+def actuator_spec(a: Any) -> str:
+    """The ``--actuator`` text of ``a`` (inverse of :func:`parse_actuator`)."""
+    if a.kind == "servo":
+        return f"servo:{a.index}:{a.on:g}:{a.off:g}"
+    return f"{a.kind}:{a.index}"
+
+
+def _flight_timeout(roadmap: Any, edges: Any, speedup: float, altitude: float) -> float:
+    """Generous wall-clock bound for an embedded flight (10 m/s cruise, 3 m/s climb)."""
+    sim = float(np.sum(np.asarray(roadmap.length)[list(edges)])) / 10.0 + 2.0 * altitude / 3.0 + 60.0
+    return 3.0 * sim / speedup + 30.0
+
+
+class Sortie:
+    """One sortie's state while it is flown (see the module docstring)."""
+
+    def __init__(self, roadmap_or_path: Any, options: FlightOptions):
+        self.o = options
+        self.t0 = time.monotonic()
+        self.observer = options.recording.observer
+        self.vehicle = self.fa = self.link = self.sched = self.glitch = self.tlog_w = None
+        self.streams = self.out_change = self.watch = self.mission = self.upload_info = None
+        self.told: list[tuple[str, str]] = []
+        self.pre_events: list[FlightEvent] = []
+        self._check()
+        self.roadmap_or_path = roadmap_or_path
+
+    # ------------------------------------------------------------------ checks and plan
+    def _check(self) -> None:
+        o = self.o
+        if o.link.backend not in ("pymavlink", "mavsdk"):
+            raise MissionError(f"--backend {o.link.backend!r}: use pymavlink or mavsdk")
+        if o.link.backend == "mavsdk" and o.link.signing_key is not None:
+            raise LinkError("--backend mavsdk cannot sign (MAVSDK's Python API has no MAVLink 2 "
+                            "signing); use --backend pymavlink with --signing-key")
+        if o.link.connect is None and o.embedded.autopilot not in _PERSONALITY_ID:
+            raise MissionError(f"autopilot {o.embedded.autopilot!r}: use ardupilot or px4")
+        self.act = parse_actuator(o.actuator)
+        if o.attack.physical_attack is not None and o.attack.physical_attack not in PHYSICAL_ATTACKS:
+            raise MissionError(f"--physical-attack {o.attack.physical_attack!r}: use "
+                               + " or ".join(PHYSICAL_ATTACKS))
+        self.offset = parse_offset(o.attack.glitch_offset)
+        a = o.attack
+        self.gcs_attacker = o.link.connect is not None and (
+            a.physical_attack is not None or a.attack_edge is not None or a.attack_policy is not None)
+
+    def plan(self) -> None:
+        """Solve (unless a route is given), seed the streams, draw the path and the uniforms."""
+        from planner.roadmap import Roadmap, load_roadmap
+        from planner.route import seed_streams, solve
+
+        o, r = self.o, self.roadmap_or_path
+        self.roadmap = r if isinstance(r, Roadmap) else load_roadmap(r)
+        self.route = o.route if o.route is not None else solve(self.roadmap, solver=o.solver)
+        self.seed = int(o.seed) if o.seed is not None else secrets.randbelow(2 ** 31)
+        ss_path, ss_def, ss_att = seed_streams(self.seed)
+        if o.attack.attacker_seed is not None:
+            ss_att = np.random.SeedSequence(int(o.attack.attacker_seed))
+        self.model = attacker_model(self.route, o.attack.attack_edge, o.attack.attack_policy, ss_att)
+        self.sample = self.route.sample(np.random.default_rng(ss_path))
+        self.uniforms = draw_uniforms(self.roadmap, self.sample.edges, np.random.default_rng(ss_def))
+        self.baked = bake_decisions(self.route, self.sample.edges, self.uniforms) if o.bake else None
+        self.key = None
+        if o.link.signing_key is not None:
+            from mission.link.connection import load_signing_key
+            self.key = load_signing_key(o.link.signing_key)
+
+    def build(self, ap_id: int) -> Any:
+        """The stage-by-stage mission for autopilot ``ap_id``."""
+        a = self.act or default_actuator(ap_id)
+        return build_mission(self.roadmap, self.sample, end=self.o.end, actuator=a, bake=self.baked,
+                             home_item=ap_id != AUTOPILOT_PX4, autopilot=ap_id)
+
+    def early(self, kind: str, text: str = "") -> None:
+        """An event before (or, once there, through) the scheduler."""
+        if self.sched is not None:
+            self.sched.event(kind, text)
+        else:
+            ev = FlightEvent(time.monotonic() - self.t0, kind, text)
+            self.pre_events.append(ev)
+            notify(self.observer, "on_event", ev)
+
+    # ------------------------------------------------------------------ link
+    def open_link(self) -> None:
+        """Start the embedded vehicle (no ``connect``), upload with mavsdk if asked, open the
+        pymavlink link and wait while the vehicle boots."""
+        o = self.o
+        self.speedup = o.timing.speedup
+        self.timeout = o.timing.timeout
+        if o.link.connect is None:
+            self._start_embedded()
+        else:
+            self.url = self.mavsdk_url = o.link.connect
+        if o.link.backend == "mavsdk":
+            import mission.link.mission_transfer_mavsdk as transfer_mavsdk
+
+            with transfer_mavsdk.open_mavsdk(self.mavsdk_url, timeout=10.0) as ml:
+                if self.mission is None:
+                    self.mission = self.build(ml.autopilot or AUTOPILOT_ARDUPILOT)
+                notify(self.observer, "on_plan", self.route, self.sample, self.mission)
+                self.up = transfer_mavsdk.upload(ml, self.mission, verify=True)
+        if o.recording.tlog is not None:   # one writer for every (re)opened link: one ordered file
+            from mission.link.io import Tlog
+
+            self.tlog_w = Tlog(o.recording.tlog)
+        self.link = open_vehicle_link(self.url, self.key, self.tlog_w, poke=o.link.connect is None)
+        self.link.wait_ready(30.0)
+        if self.mission is None:
+            self.mission = self.build(self.link.autopilot)
+
+    def _start_embedded(self) -> None:
+        from mission.flight.live_attacker import FlightAttacker
+        from mission.vehicle.sim import Countermeasure, Vehicle
+
+        o = self.o
+        self.speedup = float(DEFAULT_SPEEDUP if self.speedup is None else self.speedup)
+        self.mission = m = self.build(_PERSONALITY_ID[o.embedded.autopilot])
+        self.fa = FlightAttacker(self.route, m, self.model)
+        self.vehicle = Vehicle("udpin:127.0.0.1:0", autopilot=o.embedded.autopilot,
+                               speedup=self.speedup, home=m.home, attack=self.fa,
+                               signing_key=self.key,
+                               countermeasure=Countermeasure(m.actuator.kind, m.actuator.index),
+                               **dict(o.embedded.vehicle_options or {}))
+        self.fa.bind(self.vehicle)
+        self.vehicle.start()
+        via = o.link.via
+        self.url = via(self.vehicle) if via is not None else self.vehicle.connect_url
+        self.mavsdk_url = self.vehicle.mavsdk_url if via is None else self.url
+        if self.timeout is None:
+            self.timeout = _flight_timeout(self.roadmap, self.sample.edges, self.speedup,
+                                           m.altitude)
+
+    def prepare(self) -> None:
+        """Streams and the output report (before the upload: a refusal leaves the vehicle as it
+        was), the physical attack's probe."""
+        o = self.o
+        self.streams, self.watch, self.out_change, notes = prepare_telemetry(
+            self.link, self.mission.actuator, configure_output=o.link.configure_output)
+        self.told = [("STREAMS", ", ".join(f"{s.name} {s.rate_hz:g} Hz ({s.method} {s.ack})"
+                                           for s in self.streams.streams))]
+        if self.out_change is not None:
+            c = self.out_change
+            self.told.append(("OUTPUT_CONFIGURED", f"{c.name} = {c.value:g} (was {c.previous:g}; "
+                                                   "restored at the end)"))
+        self.told += [("STREAM_WARNING", note) for note in notes]
+        if o.link.backend == "mavsdk":             # the observer has its plan already
+            self._tell()
+        if o.attack.physical_attack is not None:
+            self.glitch = GpsGlitch(lambda: self.sched.link if self.sched is not None else self.link,
+                                    *self.offset, latitude=float(self.mission.home[0]), t0=self.t0)
+            self.glitch.probe()
+            g = self.glitch
+            self.early("PHYSICAL_ATTACK", f"gps-glitch via {g.names[0]}/{g.names[1][-1]}: "
+                       f"{self.offset[0]:g} m north, {self.offset[1]:g} m east while attacked")
+            self.observer = Fanout([x for x in (self.observer, g) if x is not None])
+
+    def _tell(self) -> None:
+        for kind, text in self.told:     # after on_plan: a live recorder logs from its plan on
+            self.early(kind, text)
+        self.told = []
+
+    def upload(self) -> None:
+        """Upload and verify the mission (pymavlink backend; mavsdk uploaded in open_link)."""
+        if self.o.link.backend == "pymavlink":
+            from mission.link.mission_transfer import upload
+
+            notify(self.observer, "on_plan", self.route, self.sample, self.mission)
+            self._tell()
+            self.up = upload(self.link, self.mission, verify=True)
+        up = self.up
+        self.upload_info = {"items": up.items, "verified": up.verified, "seconds": up.seconds,
+                            "backend": up.backend, "message": up.message}
+        self.early("UPLOADED", up.message)
+
+    # ------------------------------------------------------------------ flight
+    def _make_scheduler(self) -> None:
+        from mission.flight.scheduler import Scheduler
+
+        o, link = self.o, self.link
+        reconnect = (reconnector(self.url, self.key, self.tlog_w, self.streams.specs)
+                     if link.url.kind in ("tcp", "serial") else None)
+        hook = None
+        if self.gcs_attacker:
+            from mission.flight.live_attacker import FlightAttacker
+
+            self.fa = FlightAttacker(self.route, self.mission, self.model).bind_reports(
+                lambda: {s for s, f in self.sched.flags.items() if "detected" in f})
+            hook = lambda d, on: self.fa.stage_reports(d.seq, d.vehicle_time, on)  # noqa: E731
+        t = o.timing
+        v = self.vehicle
+        self.sched = Scheduler(
+            link, self.route, self.mission, uniforms=self.uniforms, live=not o.bake, bake=self.baked,
+            observer=self.observer, t0=self.t0, stage_hook=hook, command_timeout=t.command_timeout,
+            command_retries=t.command_retries, silence=t.silence, release=t.release,
+            reconnect=reconnect, clock_rate=self.speedup if o.link.connect is None else 1.0,
+            vehicle_events=(lambda: v.event_log) if v is not None else None, watch=self.watch)
+        self.sched.events[:0] = self.pre_events
+
+    def start(self) -> None:
+        """The scheduler (listening from now on), then ArduPilot: GUIDED -> arm -> takeoff ->
+        AUTO; PX4 and others: arm -> ``MAV_CMD_MISSION_START``. Arming is retried while the
+        pre-arm checks refuse (ArduCopter's EKF needs ~40 s after boot)."""
+        from mission.link.command import arm, mission_start, set_mode, takeoff
+
+        self._make_scheduler()
+        link = self.link
+        if link.autopilot == AUTOPILOT_ARDUPILOT:
+            set_mode(link, "GUIDED")
+            arm(link, retry_interval=0.25, prearm_timeout=90.0)
+            takeoff(link, self.mission.altitude)
+            self.early("TAKEOFF", f"to {self.mission.altitude:g} m")
+            set_mode(link, "AUTO")
+        else:
+            arm(link, retry_interval=0.25, prearm_timeout=90.0)
+            mission_start(link)
+        self.early("MISSION_START", link.autopilot_name)
+
+    def schedule(self) -> None:
+        """Run the scheduler until the end action completes; the countermeasure off after."""
+        out = self.sched.run(timeout=self.timeout)
+        if out.cm_on:
+            self.sched.switch_off()
+
+    def close(self) -> None:
+        """The GPS glitch off first (never left behind), the output function and the stream
+        rates restored, then every link, the .tlog and the embedded vehicle closed."""
+        if self.glitch is not None:
+            self.glitch.close()
+        now_link = self.sched.link if self.sched is not None else self.link
+        if self.out_change is not None and now_link is not None:
+            why = self.out_change.restore(now_link)
+            if why:
+                self.early("OUTPUT_RESTORE_FAILED", why)
+        if self.streams is not None:
+            self.streams.restore(now_link)
+        shutdown((self.sched.link if self.sched is not None else None, self.link), self.vehicle,
+                 self.tlog_w)
+
+    # ------------------------------------------------------------------ the whole sortie
+    def run(self) -> FlightResult:
+        """plan -> open_link -> prepare -> upload -> start -> schedule -> close -> result."""
+        self.plan()
+        try:
+            self.open_link()
+            self.prepare()
+            self.upload()
+            self.start()
+            self.schedule()
+        except KeyboardInterrupt:
+            raise self._interrupted() from None
+        except BaseException:
+            if self.sched is not None:  # best effort: never leave the countermeasure on
+                try:
+                    self.sched.switch_off(0.5)
+                except Exception:  # noqa: BLE001 - the original error is the one to report
+                    pass
+            self.close()
+            raise
+        self.close()
+        result = self.result()
+        rec = self.o.recording
+        if rec.rrd is not None:
+            from mission.flight import records
+
+            recorder = rec.recorder or records.default_recorder
+            if recorder is None:
+                raise MissionError("rrd= needs a recorder: use mission.fly (replay's flight "
+                                   "recorder) or import replay.flight first")
+            recorder(result, rec.rrd)
+        notify(self.observer, "on_finish", result)
+        return result
+
+    def _interrupted(self) -> FlightInterrupted:
+        ack = "no link"
+        if self.sched is not None:
+            ack = self.sched.switch_off(0.5)
+            self.sched.event("INTERRUPTED", f"Ctrl-C: countermeasure off ({ack})")
+        elif self.link is not None and self.mission is not None:
+            ack = switch_off_once(self.link, self.mission.actuator)
+        self.close()
+        result = self.result(interrupted=True)
+        flown = sum(1 for s in result.stages if not s.missed)
+        total = sum(int(self.roadmap.stages[e]) for e in self.sample.edges)
+        left = "embedded vehicle stopped" if self.vehicle is not None else "vehicle left flying"
+        return FlightInterrupted(f"interrupted: countermeasure off ({ack}), {flown} of {total} "
+                                 f"stages flown, {left}", result)
+
+    def result(self, interrupted: bool = False) -> FlightResult:
+        """The :class:`FlightResult` of the sortie so far."""
+        o, sched, roadmap, sample = self.o, self.sched, self.roadmap, self.sample
+        out = sched.outcome() if sched is not None else None
+        stages = out.stages if out is not None else ()
+        edge_costs = [0.0] * len(sample.edges)
+        for s in stages:
+            edge_costs[s.path_index] += float(s.cost)
+        marg = self.model.marginals(roadmap.n_edges)
+        positions = np.asarray(out.positions if out is not None else [], dtype=float).reshape(-1, 4)
+        fa, v, link, m, g = self.fa, self.vehicle, self.link, self.mission, self.glitch
+        return FlightResult(
+            roadmap=roadmap.name, path=tuple(sample.nodes), edges=tuple(sample.edges),
+            stages=stages, cost=float(sum(edge_costs)), edge_costs=tuple(edge_costs),
+            expected_cost=float(self.route.value),
+            expected_field_cost=expected_field_cost(self.route, sample.edges, marg, self.model.policy),
+            detections=int(out.detections) if out is not None else 0,
+            seconds=time.monotonic() - self.t0, missed=out.missed if out is not None else (),
+            link_losses=out.link_losses if out is not None else (),
+            events=out.events if out is not None else tuple(self.pre_events), positions=positions,
+            completed=bool(out.completed) if out is not None else False, interrupted=interrupted,
+            seed=self.seed, attacker_seed=(None if o.attack.attacker_seed is None
+                                           else int(o.attack.attacker_seed)),
+            attacker=self.model.name if fa is not None else "external (the vehicle's own)",
+            attack_set=fa.attack_set_nodes() if fa is not None else None, baked=bool(o.bake),
+            end=o.end, autopilot=link.autopilot_name if link is not None else "",
+            actuator=actuator_spec(m.actuator) if m is not None else "", connect=o.link.connect,
+            backend=o.link.backend, upload=self.upload_info,
+            message=(out.message if out is not None else "") if not interrupted else "interrupted",
+            route=self.route, sample=sample, mission=m,
+            vehicle_log=v.logs() if v is not None else None,
+            physical_attack="gps-glitch" if g is not None else None,
+            physical_changes=tuple(g.changes) if g is not None else ())

@@ -1,0 +1,378 @@
+"""The embedded simulated vehicle: a MAVLink multicopter on a loopback port.
+
+``secure-route sim`` runs it (:func:`mission.vehicle.run.run_vehicle` /
+:func:`~mission.vehicle.run.run_from_args`, also importable from here), ``fly`` starts
+one when no ``--connect`` is given, and the tests fly against it::
+
+    with Vehicle("udpin:127.0.0.1:0", autopilot="px4", speedup=20) as v:
+        link = open_link(v.connect_url)          # udpout:127.0.0.1:<port>
+        ...
+        v.actuator_log, v.event_log              # what happened, with sim time and position
+
+It *listens* (``udpin:`` or ``tcpin:``, loopback addresses only; default
+``udpin:127.0.0.1:14560``, away from the ports a GCS or MAVSDK listens on, 14550/14540) and
+answers every peer that has sent it a datagram (it cannot talk before that, as pymavlink's
+``udpin``). Port 0 picks a free port (see :attr:`Vehicle.port`).
+
+Pieces: :mod:`mission.vehicle.autopilot` (modes, arming, commands, mission store),
+:mod:`mission.vehicle.execution` (flying the mission, attack hook),
+:mod:`mission.vehicle.actuators` (relays, servos, actuators),
+:mod:`mission.vehicle.kinematics` (straight ENU legs at ``cruise_speed`` / ``climb_speed``
+m/s of simulated time; simulated time = wall time * ``speedup``),
+:mod:`mission.vehicle.mission_server` / :mod:`~mission.vehicle.commands` / :mod:`~mission.vehicle.params`
+(mission, command, parameter protocols; GPS glitch), :mod:`mission.vehicle.telemetry` (messages),
+:mod:`mission.vehicle.streams` (what is sent unasked: ArduPilot nothing but HEARTBEAT,
+TIMESYNC, HOME_POSITION / GPS_GLOBAL_ORIGIN and replies until a GCS asks; PX4 streams),
+:mod:`mission.vehicle.prearm` (pre-arm refusals on simulated time),
+:mod:`mission.vehicle.access` (thread-safe accessors), :mod:`mission.vehicle.reports`
+(what the autopilot reports, as MAVLink),
+:mod:`mission.vehicle.personality` (personalities ``ardupilot`` / ``px4``, records).
+
+TCP: a ``tcpin:`` listener serves one GCS at a time, like ArduPilot SITL's serial ports: a
+second client's connection is accepted by the kernel but not served (nothing sent, nothing
+read) until the first one disconnects; stream intervals belong to the port and stay.
+
+Why pymavlink and not MAVSDK's server plugins: mavsdk 4.1 has ``MissionRawServer``,
+``TelemetryServer``, ``ActionServer`` and ``MavlinkDirectServer`` for the autopilot side, but
+MissionRawServer runs the whole upload itself and only reports the finished mission, so it
+cannot answer NO_SPACE over a capacity or during boot, use ArduPilot's legacy
+MISSION_REQUEST, replace item 0 by home or change frames on readback; its heartbeat is
+generic (autopilot 0, no ArduPilot/PX4 personality); and the Python API has no MAVLink 2
+signing setup, so it cannot ignore unsigned messages. pymavlink gives all of that.
+
+Signing: with ``signing_key`` (32 bytes) everything sent is signed and every unsigned or
+wrongly signed message is ignored (pymavlink ``setup_signing`` with an
+``allow_unsigned_callback`` that returns False).
+
+Threading: one thread owns the socket and the simulation (``start()``/``stop()`` or a
+context manager; ``run()`` uses the calling thread, Ctrl-C ends it cleanly); the public
+read accessors take a lock and return copies.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ["MAVLINK20"] = "1"  # before pymavlink.mavutil is imported: MAVLink 2 dialect
+
+import math
+import select
+import sys
+import threading
+import time
+from typing import Any, Callable
+
+from pymavlink import mavutil
+
+from mission.vehicle.access import VehicleAccessors
+from mission.vehicle.address import DEFAULT_LISTEN, drop_closed_client, parse_listen
+from mission.vehicle.autopilot import Autopilot, AttackHook
+from mission.vehicle.commands import CommandServer
+from mission.vehicle.kinematics import SpeedLimits
+from mission.vehicle.mission_server import MissionServer
+from mission.vehicle.params import ParamServer
+from mission.vehicle.reports import VehicleReports
+from mission.vehicle.telemetry import MISSION_CURRENT, Telemetry
+from mission.vehicle.personality import (
+    PERSONALITIES, SEV_ERROR, SEV_INFO, ActuatorRecord, Countermeasure, VehicleEvent, VehicleState,
+)
+from planner.errors import VehicleError
+
+__all__ = ["Vehicle", "run_vehicle", "add_arguments", "run_from_args", "main", "parse_listen",
+           "DEFAULT_LISTEN", "Countermeasure", "ActuatorRecord", "VehicleEvent", "VehicleState"]
+
+if not mavutil.mavlink20():  # pragma: no cover - only if mavutil was imported before us
+    raise ImportError("pymavlink.mavutil was imported before MAVLINK20=1 was set")
+
+
+def _reject_unsigned(mav: Any, msg_id: int) -> bool:
+    return False
+
+
+class Vehicle(VehicleReports, VehicleAccessors):
+    """A simulated ArduPilot or PX4 multicopter speaking MAVLink 2 (see the module docstring).
+
+    Parameters
+    ----------
+    listen : str
+        Where to listen (:func:`parse_listen`), default ``udpin:127.0.0.1:14560``.
+    autopilot : {"ardupilot", "px4"}
+        Personality: HEARTBEAT autopilot 3 / 12, modes, mission and command quirks.
+    speedup : float
+        Simulated time = wall time * speedup (> 0).
+    home : (lat, lon, alt AMSL), optional
+        Default: ArduPilot SITL's CMAC field or PX4 SITL's Zurich home.
+    capacity : int, optional
+        Mission items held (default 650 ArduPilot, 65534 PX4).
+    boot_seconds : float
+        Wall seconds of MAV_STATE_BOOT (missions refused with NO_SPACE, arming refused).
+    prearm_seconds : float, optional
+        *Simulated* seconds after boot until the pre-arm checks pass (arming refused with the
+        autopilot's texts before; :mod:`mission.vehicle.prearm`). Default the real value:
+        41.6 (ArduCopter 4.7 SITL), 5 (PX4 SITL); tests and ``fly`` shorten it.
+    streams_by_default : bool, optional
+        Send telemetry unasked (default: the personality's, PX4 yes, ArduPilot no: a GCS
+        must ask with SET_MESSAGE_INTERVAL / REQUEST_DATA_STREAM, :mod:`mission.vehicle.streams`).
+    cruise_speed, climb_speed : float
+        m/s of simulated time, horizontal and vertical.
+    upload_timeout, request_resend : float
+        Wall seconds before an idle upload is cancelled / an item request is re-sent.
+    signing_key : bytes, optional
+        32-byte MAVLink 2 secret: sign output, ignore unsigned or wrongly signed input.
+    attack : callable ``(seq, sim_time) -> bool``, optional
+        Evaluated when each NAV leg starts (:mod:`mission.vehicle.execution`).
+    countermeasure : Countermeasure, optional
+        Default relay 0 (ArduPilot) / actuator 1 (PX4).
+    relay_count : int, optional
+        Configured relays (default 6 ArduPilot, 0 PX4, whose relay commands are unsupported).
+    system_id, component_id : int
+        Our MAVLink ids (default 1, 1).
+    position_rate : float
+        Minimum default GLOBAL_POSITION_INT rate in Hz when it streams unasked (scaled up with
+        speedup, at most 50 Hz).
+    legacy_glitch_names : bool
+        ArduPilot GPS glitch parameters named SIM_GPS_GLITCH_* (pre-4.5), not SIM_GPS1_GLTCH_*.
+
+    Raises
+    ------
+    VehicleError
+        A bad option (personality, speedup, key length, listen URL).
+    """
+
+    def __init__(self, listen: str = DEFAULT_LISTEN, *, autopilot: str = "ardupilot",
+                 speedup: float = 1.0, home: tuple[float, float, float] | None = None,
+                 capacity: int | None = None, boot_seconds: float = 0.5,
+                 prearm_seconds: float | None = None, streams_by_default: bool | None = None,
+                 cruise_speed: float = 10.0, climb_speed: float = 3.0,
+                 upload_timeout: float = 8.0, request_resend: float = 1.0,
+                 signing_key: bytes | None = None, attack: AttackHook | None = None,
+                 countermeasure: Countermeasure | None = None, relay_count: int | None = None,
+                 system_id: int = 1, component_id: int = 1, position_rate: float = 10.0,
+                 legacy_glitch_names: bool = False):
+        if autopilot not in PERSONALITIES:
+            raise VehicleError(f"autopilot must be one of {', '.join(PERSONALITIES)}, not {autopilot!r}")
+        if not speedup > 0:
+            raise VehicleError(f"speedup must be > 0, got {speedup}")
+        if signing_key is not None and len(signing_key) != 32:
+            raise VehicleError(f"signing key must be 32 bytes, got {len(signing_key)}")
+        if cruise_speed <= 0 or climb_speed <= 0:
+            raise VehicleError(f"cruise_speed and climb_speed must be > 0, got {cruise_speed}, {climb_speed}")
+        if home is not None and (len(home) != 3 or not all(map(math.isfinite, home))
+                                 or not (-90 <= home[0] <= 90 and -180 <= home[1] <= 180)):
+            raise VehicleError(f"home must be (lat, lon, alt AMSL) in range, got {home!r}")
+        self.kind, self.host, self._requested_port = parse_listen(listen)
+        self.personality = PERSONALITIES[autopilot]
+        if capacity is not None and capacity < 1:
+            raise VehicleError(f"capacity must be >= 1, got {capacity}")
+        if prearm_seconds is not None and not (math.isfinite(prearm_seconds) and prearm_seconds >= 0):
+            raise VehicleError(f"prearm_seconds must be >= 0 (simulated seconds), got {prearm_seconds}")
+        self.speedup = float(speedup)
+        self.system_id, self.component_id = int(system_id), int(component_id)
+        self.signing_key = bytes(signing_key) if signing_key is not None else None
+        self.autopilot = Autopilot(self.personality, self, home=home,
+                                   limits=SpeedLimits(cruise_speed, climb_speed), attack=attack,
+                                   countermeasure=countermeasure, relay_count=relay_count,
+                                   boot_seconds=boot_seconds, prearm_seconds=prearm_seconds)
+        self._mission = MissionServer(self, capacity=capacity or self.personality.capacity,
+                                      upload_timeout=upload_timeout, request_resend=request_resend)
+        self._commands = CommandServer(self)
+        self.param_server = ParamServer(self, legacy_glitch_names=legacy_glitch_names)
+        self._telemetry = Telemetry(self, speedup=self.speedup, position_rate=position_rate,
+                                    streams_by_default=streams_by_default)
+        self.capacity = self._mission.capacity
+        self.errors: list[str] = []
+        self.rejected_packets = 0
+        self._lock = threading.RLock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._conn: Any = None
+        self.port: int | None = None
+        self._t0 = 0.0
+        self._mc_dirty = False
+        self._ready_sent = False
+
+    # ------------------------------------------------------------------ addresses
+    @property
+    def address(self) -> str:
+        """The pymavlink URL we listen on (actual port once started)."""
+        return f"{self.kind}:{self.host}:{self.port if self.port is not None else self._requested_port}"
+
+    @property
+    def connect_url(self) -> str:
+        """The URL a pymavlink GCS connects with (``udpout:`` / ``tcp:``)."""
+        scheme = "udpout" if self.kind == "udpin" else "tcp"
+        return f"{scheme}:{self.host}:{self.port}"
+
+    @property
+    def mavsdk_url(self) -> str:
+        """The URL MAVSDK's ``add_any_connection`` connects with."""
+        scheme = "udpout" if self.kind == "udpin" else "tcpout"
+        return f"{scheme}://{self.host}:{self.port}"
+
+    @property
+    def mav(self) -> Any:
+        """pymavlink's MAVLink encoder/sender of the open connection."""
+        return self._conn.mav
+
+    # ------------------------------------------------------------------ lifecycle
+    def _open(self) -> None:
+        if self._conn is not None:
+            raise VehicleError(f"vehicle on {self.address} is already running")
+        url = f"{self.kind}:{self.host}:{self._requested_port}"
+        try:
+            conn = mavutil.mavlink_connection(url, source_system=self.system_id,
+                                              source_component=self.component_id)
+        except OSError as exc:
+            raise VehicleError(f"cannot listen on {url}: {exc.strerror or exc}") from None
+        sock = conn.port if self.kind == "udpin" else conn.listen
+        self.port = sock.getsockname()[1]
+        if self.signing_key is not None:
+            conn.setup_signing(self.signing_key, sign_outgoing=True,
+                               allow_unsigned_callback=_reject_unsigned, link_id=0)
+        self._conn = conn
+        self._stop.clear()
+        self._t0 = time.monotonic()
+
+    def _close(self) -> None:
+        conn, self._conn = self._conn, None
+        if conn is not None:
+            try:
+                conn.close()
+            except OSError:
+                pass
+
+    def start(self) -> "Vehicle":
+        """Bind and run the vehicle in a background thread; returns self."""
+        self._open()
+        self._thread = threading.Thread(target=self._thread_main, name=f"vehicle-{self.port}",
+                                        daemon=True)
+        self._thread.start()
+        return self
+
+    def _thread_main(self) -> None:
+        try:
+            self._loop()
+        except Exception as exc:  # pragma: no cover - the loop itself failing
+            self.errors.append(f"vehicle loop stopped: {type(exc).__name__}: {exc}")
+        finally:
+            self._close()
+
+    def stop(self, timeout: float = 5.0) -> None:
+        """Stop the vehicle's thread (or a ``run()`` in another thread) and close the port."""
+        self._stop.set()
+        thread, self._thread = self._thread, None
+        if thread is not None and thread is not threading.current_thread():
+            thread.join(timeout)  # the thread closes the port itself
+
+    def run(self, ready: Callable[["Vehicle"], None] | None = None) -> None:
+        """Run in the calling thread until :meth:`stop` (or Ctrl-C, which ends it cleanly);
+        ``ready(self)`` is called once the port is bound (:attr:`port` known)."""
+        self._open()
+        try:
+            if ready is not None:
+                ready(self)
+            self._loop()
+        except KeyboardInterrupt:
+            pass
+        finally:
+            self._close()
+
+    def __enter__(self) -> "Vehicle":
+        return self.start()
+
+    def __exit__(self, *exc: Any) -> None:
+        self.stop()
+
+    # ------------------------------------------------------------------ main loop
+    def _loop(self) -> None:
+        conn = self._conn
+        next_due = time.monotonic()
+        while not self._stop.is_set():
+            timeout = min(0.005, max(0.0, next_due - time.monotonic()))
+            try:
+                readable, _, _ = select.select([conn.fd], [], [], timeout)
+            except (OSError, ValueError):
+                if self._stop.is_set():
+                    break
+                raise
+            with self._lock:
+                now = time.monotonic()
+                if readable and not drop_closed_client(conn):
+                    self._drain(now)
+                next_due = self._update(now)
+
+    def _drain(self, now: float) -> None:
+        for _ in range(1000):
+            try:
+                m = self._conn.recv_msg()
+            except (OSError, ValueError) as exc:  # a broken TCP peer, say
+                self._error(f"receive failed: {exc}")
+                return
+            if m is None:
+                return
+            try:
+                self._dispatch(m, now)
+            except Exception as exc:  # never let one message kill the vehicle
+                self._error(f"{m.get_type()}: {type(exc).__name__}: {exc}")
+
+    def _dispatch(self, m: Any, now: float) -> None:
+        t = m.get_type()
+        if t == "BAD_DATA":
+            self.rejected_packets += 1  # corrupt, or unsigned / wrongly signed when signing
+            return
+        peer = (m.get_srcSystem(), m.get_srcComponent())
+        if peer == (self.system_id, self.component_id):
+            return
+        ts = getattr(m, "target_system", 0)
+        tc = getattr(m, "target_component", 0)
+        if ts not in (0, self.system_id) or tc not in (0, self.component_id):
+            return
+        if t in MissionServer.HANDLED:
+            self._mission.handle(m, peer, now)
+        elif t in CommandServer.HANDLED:
+            self._commands.handle(m, peer, now)
+        elif t in ParamServer.HANDLED:
+            self.param_server.handle(m, peer, now)
+        elif t == "REQUEST_DATA_STREAM":  # ArduPilot's stream groups; PX4 ignores it
+            self._telemetry.streams.request_data_stream(int(m.req_stream_id),
+                                                        int(m.req_message_rate), bool(m.start_stop))
+        elif t == "TIMESYNC" and int(m.tc1) == 0:  # a GCS's request: answer with our time
+            self._telemetry.timesync(ts1=int(m.ts1))
+
+    def _update(self, now: float) -> float:
+        ap = self.autopilot
+        ap.wall_elapsed = now - self._t0
+        dt = ap.wall_elapsed * self.speedup - ap.sim_time
+        if dt > 0:
+            ap.advance(dt)
+        if not self._ready_sent and not ap.booting:
+            self._ready_sent = True
+            name = "ArduCopter V4.7.0 (sim)" if self.personality.name == "ardupilot" else "PX4 v1.15.0 (sim)"
+            self.statustext(SEV_INFO, f"{name} ready")
+        self._mission.tick(now)
+        if self._mc_dirty:  # a change is reported at once only where MISSION_CURRENT streams
+            self._mc_dirty = False
+            if self._telemetry.streams.enabled(MISSION_CURRENT):
+                self.send_mission_current()
+        return self._telemetry.tick(now)
+
+    def _error(self, text: str) -> None:
+        self.errors.append(text)
+        self.autopilot.event("ERROR", None, text)
+        try:
+            self.statustext(SEV_ERROR, text)
+        except Exception:
+            pass
+
+
+def __getattr__(name: str) -> Any:  # PEP 562: the CLI glue lives in mission.vehicle.run
+    if name in ("run_vehicle", "add_arguments", "run_from_args", "main"):
+        import mission.vehicle.run as vehicle_cli
+        return getattr(vehicle_cli, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+if __name__ == "__main__":
+    from mission.vehicle.run import main as _main
+
+    sys.exit(_main())
