@@ -11,8 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import planner
-from mission.batch.files import run_batch
-from mission.flight.simulate import simulate
+from mission import run_batch, simulate
 
 HERE = Path(__file__).resolve().parent
 
