@@ -39,6 +39,7 @@ from typing import Any
 import numpy as np
 
 from mission.flight.records import FlightResult
+from mission.link.items import TRANSFER_MESSAGES
 from .errors import ReplayError
 from .tlog_confirm import report_watch
 from .tlog_mission import (MATCH_TOLERANCE, SWITCH_COMMANDS, command_params, infer_actuator,
@@ -49,8 +50,7 @@ from .tlog_stages import StageRebuilder
 
 __all__ = ["tlog_to_flight", "convert_tlog", "check_tlog", "TlogConversion", "is_rrd"]
 
-_TRANSFER = frozenset({"MISSION_COUNT", "MISSION_ITEM", "MISSION_ITEM_INT", "MISSION_ACK",
-                       "MISSION_REQUEST", "MISSION_REQUEST_INT", "MISSION_REQUEST_LIST"})
+_TRANSFER = TRANSFER_MESSAGES
 _POKES = (511, 512)              # SET_MESSAGE_INTERVAL, REQUEST_MESSAGE: not flight commands
 _PX4 = 12
 _AUTOPILOTS = {0: "generic", 3: "ArduPilot", 12: "PX4"}

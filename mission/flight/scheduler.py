@@ -51,7 +51,8 @@ from mission.flight.stage_plan import decide, draw_uniforms, stage_keys
 
 __all__ = ["Scheduler", "ScheduleOutcome"]
 
-_TYPES = frozenset({"MISSION_CURRENT", "MISSION_ITEM_REACHED", "GLOBAL_POSITION_INT", "STATUSTEXT",
+#: what the scheduler reads (a caller buffering them before the scheduler exists: :meth:`backfill`)
+TYPES = _TYPES = frozenset({"MISSION_CURRENT", "MISSION_ITEM_REACHED", "GLOBAL_POSITION_INT", "STATUSTEXT",
                     "NAMED_VALUE_INT", "HEARTBEAT"})
 _REPORT = re.compile(r"^(ATTACK|DETECTED) seq=(\d+)")
 _ARMED = 128
@@ -94,6 +95,7 @@ class Scheduler(StageBook):
                  stage_hook: Callable[[Any, bool], list] | None = None, watch: Any = None):
         self.route, self.mission, self.rm = route, mission, route.roadmap
         self.watch, self._closed_at, self._unconfirmed_flagged = watch, {}, False
+        self._skip_n = 0   # .tlog records up to this one were handled by backfill()
         self.stage_hook = stage_hook
         self.live, self.bake, self.observer = bool(live), bake, observer
         self.t0 = time.monotonic() if t0 is None else float(t0)
@@ -292,6 +294,16 @@ class Scheduler(StageBook):
             self.cm_on = False
         self.decisions[idx] = replace(self.decisions[idx], release=text, release_ack=ack)
 
+    def backfill(self, messages: Any, after_n: int) -> None:
+        """Messages that arrived before the scheduler subscribed: those after the .tlog record
+        ``after_n`` (the last mission-transfer message, where the .tlog rebuild starts its
+        record) are handled now, in order, and not again when the subscription delivers them."""
+        for m in messages:
+            n = getattr(m, "_tlog_n", None)
+            if n is not None and n > after_n and n > self._skip_n:
+                self._handle(m)
+                self._skip_n = n
+
     def feed(self, m: Any) -> None:
         """Process one message from the vehicle now (what :meth:`run` does with each one; for
         replaying a recorded flight or driving the scheduler in tests)."""
@@ -401,7 +413,7 @@ class Scheduler(StageBook):
             if self.release_at is not None:
                 wait = max(0.0, min(wait, self.release_at - time.monotonic()))
             m = self._sub.get(wait) if wait > 0 else self._sub.get(0)
-            if m is not None:
+            if m is not None and getattr(m, "_tlog_n", self._skip_n + 1) > self._skip_n:
                 self._handle(m)
             if self.release_at is not None and time.monotonic() >= self.release_at:
                 self._release()

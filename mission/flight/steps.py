@@ -65,6 +65,8 @@ class Sortie:
         self.vehicle = self.fa = self.link = self.sched = self.glitch = self.tlog_w = None
         self.streams = self.out_change = self.watch = self.mission = self.upload_info = None
         self.told: list[tuple[str, str]] = []
+        self._early: list = []          # scheduler messages before the scheduler exists
+        self._early_sub = None
         self.pre_events: list[FlightEvent] = []
         self._check()
         self.roadmap_or_path = roadmap_or_path
@@ -204,7 +206,13 @@ class Sortie:
         self.told = []
 
     def upload(self) -> None:
-        """Upload and verify the mission (pymavlink backend; mavsdk uploaded in open_link)."""
+        """Upload and verify the mission (pymavlink backend; mavsdk uploaded in open_link).
+        What the scheduler reads is buffered from here on, so the flight's record starts right
+        after the transfer, as the .tlog rebuild's does (:meth:`Scheduler.backfill`)."""
+        from mission.flight.scheduler import TYPES
+
+        if self.tlog_w is not None:
+            self._early_sub = self.link.subscribe(TYPES, callback=self._early.append)
         if self.o.link.backend == "pymavlink":
             from mission.link.mission_transfer import upload
 
@@ -239,6 +247,9 @@ class Sortie:
             reconnect=reconnect, clock_rate=self.speedup if o.link.connect is None else 1.0,
             vehicle_events=(lambda: v.event_log) if v is not None else None, watch=self.watch)
         self.sched.events[:0] = self.pre_events
+        if self._early_sub is not None:
+            self._early_sub.close()
+            self.sched.backfill(list(self._early), getattr(link, "transfer_n", 0))
 
     def start(self) -> None:
         """The scheduler (listening from now on), then ArduPilot: GUIDED -> arm -> takeoff ->

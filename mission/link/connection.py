@@ -37,6 +37,7 @@ from pymavlink import mavutil
 
 from planner.errors import LinkError
 
+from mission.link.items import TRANSFER_MESSAGES
 from mission.link.io import MAV_AUTOPILOT_INVALID, MAV_TYPE_GCS, LinkIO, Subscription, Tlog
 from mission.link.url import LinkURL, load_signing_key, parse_url
 
@@ -92,6 +93,7 @@ class Link(LinkIO):
         self.received = 0
         self.sent = 0
         self.gcs_heartbeats_seen = 0
+        self.transfer_n = 0   # .tlog record number of the last mission-transfer message
         self._tlog = tlog
         self._owns_tlog = True          # open_link: False for a shared Tlog
         self._io_lock = threading.Lock()
@@ -119,9 +121,11 @@ class Link(LinkIO):
 
     def _dispatch(self, msg: Any) -> None:
         self.received += 1
-        if self._tlog is not None:
-            self._tlog.write(msg.get_msgbuf())
         mtype = msg.get_type()
+        if self._tlog is not None:   # the record number orders the flight's start (transfer_n)
+            msg._tlog_n = self._tlog.write(msg.get_msgbuf())
+            if mtype in TRANSFER_MESSAGES:
+                self.transfer_n = msg._tlog_n
         if mtype == "HEARTBEAT":
             self._on_heartbeat(msg)
         elif mtype == "STATUSTEXT" and self.is_from_target(msg):

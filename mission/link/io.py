@@ -26,6 +26,7 @@ try:  # the C CRC pymavlink itself uses when the fastcrc package is installed
 except ImportError:  # pragma: no cover
     _mcrf4xx = None
 
+from mission.link.items import TRANSFER_MESSAGES
 from planner.errors import LinkError
 
 __all__ = ["Subscription", "Tlog", "LinkIO"]
@@ -83,6 +84,7 @@ class Subscription:
         self.close()
 
 
+
 class Tlog:
     """A .tlog writer: per message an 8-byte big-endian microsecond timestamp, then the raw packet."""
 
@@ -92,12 +94,16 @@ class Tlog:
         except OSError as exc:
             raise LinkError(f"{path}: cannot write tlog: {exc.strerror or exc}") from None
         self._lock = threading.Lock()
+        self.count = 0
 
-    def write(self, buf: bytes) -> None:
+    def write(self, buf: bytes) -> int:
+        """Append one record; its number in the file (1, 2, ...: the .tlog's order)."""
         usec = int(time.time() * 1e6) & ~3
         with self._lock:
             if not self._f.closed:
                 self._f.write(struct.pack(">Q", usec) + bytes(buf))
+            self.count += 1
+            return self.count
 
     def close(self) -> None:
         with self._lock:
@@ -213,7 +219,9 @@ class LinkIO:
 
     def _on_sent(self, msg: Any) -> None:
         if self._tlog is not None:
-            self._tlog.write(msg.get_msgbuf())
+            n = self._tlog.write(msg.get_msgbuf())
+            if msg.get_type() in TRANSFER_MESSAGES:
+                self.transfer_n = n
 
     def _heartbeat_loop(self, rate: float) -> None:
         period = 1.0 / rate if rate > 0 else 1.0

@@ -47,6 +47,9 @@ FRAME_MISSION = 2
 FRAME_RELATIVE_ALT_INT = 6
 NAV_WAYPOINT = 16
 NAV_LOITER_UNLIM = 17
+#: the mission protocol's messages (a transfer, its verification download)
+TRANSFER_MESSAGES = frozenset({"MISSION_COUNT", "MISSION_ITEM", "MISSION_ITEM_INT", "MISSION_ACK",
+                               "MISSION_REQUEST", "MISSION_REQUEST_INT", "MISSION_REQUEST_LIST"})
 NAV_RTL = 20
 NAV_LAND = 21
 NAV_TAKEOFF = 22
