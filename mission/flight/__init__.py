@@ -3,7 +3,8 @@
 - :mod:`~mission.flight.fly` (front door), :mod:`~mission.flight.options` (FlightOptions),
   :mod:`~mission.flight.steps` (the steps), :mod:`~mission.flight.session` (the link as a
   sortie uses it);
-- :mod:`~mission.flight.scheduler`, :mod:`~mission.flight.stages`, :mod:`~mission.flight.progress`
+- :mod:`~mission.flight.scheduler` (+ :mod:`~mission.flight.switching`: its commands),
+  :mod:`~mission.flight.stages`, :mod:`~mission.flight.progress`
   (the rules shared with the .tlog rebuild), :mod:`~mission.flight.stage_plan`: the live
   countermeasure scheduler;
 - :mod:`~mission.flight.attacker`, :mod:`~mission.flight.live_attacker`,

@@ -42,11 +42,10 @@ from typing import Any, Callable
 
 from planner.errors import LinkError
 
-from mission.link.command import command_name
 from mission.flight.records import FlightEvent, StageDecision, notify
 from mission.link.items import NAV_LOITER_UNLIM
-from mission.link.results import MavResult, mav_result
 from mission.flight.stages import ScheduleOutcome, StageBook, noticed_silence
+from mission.flight.switching import Switching
 from mission.flight.stage_plan import decide, draw_uniforms, stage_keys
 
 __all__ = ["Scheduler", "ScheduleOutcome"]
@@ -60,7 +59,7 @@ _NAN = math.nan
 _DEG = math.pi / 180.0 * 6378137.0
 
 
-class Scheduler(StageBook):
+class Scheduler(Switching, StageBook):
     """Follow one uploaded mission and play the defender's equilibrium live (module docstring).
 
     Parameters
@@ -186,66 +185,6 @@ class Scheduler(StageBook):
         err = notify(self.observer, method, *args)
         if err is not None and method != "on_event":
             self.event("OBSERVER_ERROR", err)
-
-    # ------------------------------------------------------------------ commands
-    def _command(self, on: bool, valid_seq: int | None = None) -> tuple[str, str, int, float]:
-        """Switch the countermeasure; (command text, ack name, sends, seconds). Re-sends only
-        while the vehicle is still on ``valid_seq`` (when given)."""
-        act = self.mission.actuator
-        cmd, params = act.command(on)
-        args = (f"{params[0]:g}, {params[1]:g}" if act.kind != "actuator"
-                else f"param{act.index}={params[act.index - 1]:g}")
-        text = f"{command_name(cmd).replace('MAV_CMD_', '')}({args})"
-        link, t_start = self.link, time.monotonic()
-        self._wait_since, self._ack_wall = time.time(), None
-        try:
-            return self._command_wait(link, cmd, params, text, valid_seq, t_start)
-        finally:   # the wait ended when the ACK arrived (or now, on a give-up)
-            self._wait_since = None
-            self._free_since = self._ack_wall if self._ack_wall is not None else time.time()
-
-    def _command_wait(self, link: Any, cmd: int, params: Any, text: str, valid_seq: int | None,
-                      t_start: float) -> tuple[str, str, int, float]:
-        sends, result = 0, MavResult.TIMEOUT
-        try:
-            with link.subscribe({"COMMAND_ACK"}, lambda a: int(a.command) == cmd) as sub:
-                for confirmation in range(self.command_retries + 1):
-                    if confirmation and valid_seq is not None and self._latest_mc != valid_seq:
-                        return text, "SUPERSEDED", sends, time.monotonic() - t_start
-                    link.send(link.mav.command_long_encode(link.target_system, link.target_component,
-                                                           cmd, confirmation, *params))
-                    sends += 1
-                    deadline = time.monotonic() + self.command_timeout
-                    ack = None
-                    while (left := deadline - time.monotonic()) > 0:
-                        ack = sub.get(left)
-                        if ack is None or mav_result(ack.result) != MavResult.IN_PROGRESS:
-                            break
-                        deadline = time.monotonic() + 4 * self.command_timeout
-                    if ack is not None:
-                        result = mav_result(ack.result)
-                        break
-        except (LinkError, OSError) as exc:
-            return text, f"LINK_ERROR ({' '.join(str(exc).split())})", sends, time.monotonic() - t_start
-        seconds = time.monotonic() - t_start
-        if result == MavResult.ACCEPTED:
-            self.rtt = 0.8 * self.rtt + 0.2 * (seconds / max(1, sends))
-        name = result.wire_name
-        if result != MavResult.ACCEPTED:
-            self.event("COMMAND_FAILED", f"{text}: {name} after {sends} send(s)", valid_seq)
-        return text, name, sends, seconds
-
-    def switch_off(self, timeout: float = 0.5) -> str:
-        """One "off" command with a short timeout (Ctrl-C, end of flight); returns the ACK name."""
-        saved = self.command_timeout, self.command_retries
-        self.command_timeout, self.command_retries = float(timeout), 0
-        try:
-            _, ack, _, _ = self._command(False)
-        finally:
-            self.command_timeout, self.command_retries = saved
-        if ack == MavResult.ACCEPTED.wire_name:
-            self.cm_on = False
-        return ack
 
     # ------------------------------------------------------------------ telemetry
     def _on_position(self, m: Any) -> None:
