@@ -46,7 +46,7 @@ def pct(xs: list[float], q: float) -> float:
 
 
 def one_flight(roadmap: Path, seed: int, speedup: float) -> tuple[list[float], list[float], int]:
-    from mission.flight.fly import fly
+    from mission import fly
 
     clock = StageClock()
     r = fly(roadmap, seed=seed, speedup=speedup, observer=clock,

@@ -75,7 +75,7 @@ def route():
 def flown(route, tmp_path_factory):
     """A flight with at least one attack, a detection and a release (first seed that has them),
     recorded after the fact (rrd=) and live (observer=FlightRecorder)."""
-    from mission.flight.fly import fly
+    from mission import fly
 
     tmp = tmp_path_factory.mktemp("flight")
     for seed in (3, 11, 17, 23, 29):

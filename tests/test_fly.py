@@ -28,7 +28,7 @@ import pytest
 from pymavlink import mavutil
 
 from mission.cli.app import main
-from mission.flight.fly import fly
+from mission import fly
 from mission.vehicle.sim import Vehicle
 from planner.roadmap import load_roadmap
 from planner.route import solve

@@ -21,7 +21,7 @@ os.environ["MAVLINK20"] = "1"
 
 import pytest
 
-from mission.flight.fly import fly
+from mission import fly
 from mission.vehicle.sim import Vehicle
 from planner.roadmap import load_roadmap
 from planner.route import solve

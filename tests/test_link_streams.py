@@ -183,7 +183,7 @@ FAST = dict(boot_seconds=0.05, prearm_seconds=0.05)
 @pytest.mark.parametrize("name,seed", [("simple", 1), ("simple", 3), ("sparse10", 2),
                                        ("timevarying", 4), ("two-detections", 5)])
 def test_embedded_ardupilot_flights_every_stage_switched_and_confirmed(name, seed):
-    from mission.flight.fly import fly
+    from mission import fly
 
     r = fly(ROOT / "missions" / f"{name}.json", seed=seed, speedup=10, vehicle_options=FAST)
     assert r.completed, r.message

@@ -22,7 +22,7 @@ import numpy as np
 import pymap3d
 import pytest
 
-from mission.flight.fly import fly
+from mission import fly
 from mission.flight.physical_attack import parse_offset
 from mission.vehicle.sim import Vehicle
 from planner.errors import CommandError, MissionError

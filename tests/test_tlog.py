@@ -134,7 +134,7 @@ def assert_same_flight(live, rebuilt, tlog: str | None = None):
 @pytest.fixture(scope="module")
 def flights(route, tmp_path_factory):
     """A few flights with their tlogs: default, baked, PX4 (DO_SET_ACTUATOR), servo."""
-    from mission.flight.fly import fly
+    from mission import fly
 
     tmp = tmp_path_factory.mktemp("tlog")
     out = {}
@@ -194,7 +194,7 @@ def test_link_loss_missed_and_late_stages(route, tmp_path, speedup, cut):
     """A cut of the link at stage 2: the stages flown meanwhile are missed. Whether the scheduler
     notices the silence depends on whether it was waiting for an ACK all along; the rebuilt
     record must say the same as the live one either way."""
-    from mission.flight.fly import fly
+    from mission import fly
 
     proxies = []
 
@@ -240,7 +240,7 @@ def test_without_roadmap_every_leg_is_a_stage(flights):
 
 def test_mavsdk_upload_needs_the_mission_file(route, tmp_path):
     from mission.link.files import write_plan
-    from mission.flight.fly import fly
+    from mission import fly
 
     tlog = tmp_path / "mavsdk.tlog"
     live = fly(SIMPLE, route=route, seed=6, speedup=100, backend="mavsdk", tlog=tlog,

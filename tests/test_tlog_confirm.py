@@ -86,7 +86,7 @@ class StuckRelay(LossProxy):
 def test_a_switch_the_vehicle_never_shows_is_unconfirmed_live_and_rebuilt(route, tmp_path):
     """Every defended stage: confirmed False and an UNCONFIRMED event, live and rebuilt alike;
     the undefended ones are confirmed (the report shows "off")."""
-    from mission.flight.fly import fly
+    from mission import fly
 
     proxies = []
 

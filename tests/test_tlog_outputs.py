@@ -451,7 +451,7 @@ def test_second_station_switches_the_relay_in_flight(route, tmp_path):
     merged log (the other station's command with its ACK, and the RELAY_STATUS reports), from
     its command alone (reports removed) and from the reports alone (our own link's log); with
     neither, the rebuild is the live record (the ACK to 254/1 is not ours)."""
-    from mission.flight.fly import fly
+    from mission import fly
 
     st = SecondStation()
     main = tmp_path / "main.tlog"

@@ -207,7 +207,8 @@ _FLY_EXTRAS = ("expected_field_cost", "completed", "interrupted", "message")
 def _fly(job, roadmap, route, rrd: str | None) -> dict[str, Any]:
     """The flight (``mission.flight.fly.fly``, imported lazily) as row values."""
     try:
-        from mission.flight.fly import fly
+        import mission.flight.fly  # noqa: F401 - available?
+        from mission import fly  # the root API: replay records rrd=
     except ImportError as exc:
         raise _err(job, f"fly is not available: {' '.join(str(exc).split())}") from None
     p = job.params

@@ -166,6 +166,7 @@ class Scheduler(Switching, StageBook):
         mtype = msg.get_type()
         if mtype == "MISSION_CURRENT":
             self._latest_mc = int(msg.seq)
+            msg._rx_t = self._last_rx - self.t0   # arrival, to order it against a link loss
         elif mtype == "COMMAND_ACK" and self._wait_since is not None:
             self._ack_wall = t
 
@@ -273,7 +274,13 @@ class Scheduler(Switching, StageBook):
         if t == "GLOBAL_POSITION_INT":
             self._on_position(m)
         elif t == "MISSION_CURRENT":
+            # one that arrived before the loss the loop declared since is judged as before it
+            stale = (self.link_losses and self.loss_since_mc
+                     and getattr(m, "_rx_t", math.inf) <= self.link_losses[-1][0])
+            loss, self.loss_since_mc = self.loss_since_mc, (False if stale else self.loss_since_mc)
             self._on_current(int(m.seq), int(getattr(m, "mission_state", 0) or 0))
+            if stale:
+                self.loss_since_mc = loss
         elif t == "MISSION_ITEM_REACHED":
             seq = int(m.seq)
             idx = self.index_of.get(seq)
