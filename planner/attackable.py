@@ -93,14 +93,26 @@ def _directed(g: CostGraph) -> np.ndarray:
 
 
 def _undirected(g: CostGraph) -> np.ndarray:
-    n, E, s, t = g.n_nodes, g.n_edges, g.source, g.target
+    """Attackable mask of an undirected graph: the edges of the blocks on the s-t block-cut path."""
+    block, nblocks = _biconnected_blocks(g.n_nodes, g.source, _adjacency(g), g.n_edges)
+    return _blocks_on_path(g, block, nblocks)
+
+
+def _adjacency(g: CostGraph) -> list[list[tuple[int, int]]]:
+    """Undirected adjacency lists ``(neighbour, edge)`` (self-loops dropped)."""
     tail, head = g.tail.tolist(), g.head.tolist()
-    adj: list[list[tuple[int, int]]] = [[] for _ in range(n)]
-    for e in range(E):
+    adj: list[list[tuple[int, int]]] = [[] for _ in range(g.n_nodes)]
+    for e in range(g.n_edges):
         u, v = tail[e], head[e]
         if u != v:
             adj[u].append((v, e))
             adj[v].append((u, e))
+    return adj
+
+
+def _biconnected_blocks(n: int, s: int, adj: list[list[tuple[int, int]]], E: int
+                        ) -> tuple[np.ndarray, int]:
+    """Iterative Tarjan pass from ``s``: block index per edge (-1 if unreached), #blocks."""
     disc = [-1] * n
     low = [0] * n
     block = np.full(E, -1, dtype=np.int64)
@@ -140,6 +152,12 @@ def _undirected(g: CostGraph) -> np.ndarray:
                     if f == pe:
                         break
                 nblocks += 1
+    return block, nblocks
+
+
+def _blocks_on_path(g: CostGraph, block: np.ndarray, nblocks: int) -> np.ndarray:
+    """Mask of the edges whose block lies on the s-t path of the block-cut tree."""
+    n, E, s, t = g.n_nodes, g.n_edges, g.source, g.target
     # block-vertex incidence tree: nodes 0..n-1 vertices, n..n+nblocks-1 blocks
     eidx = np.flatnonzero(block >= 0)
     b = block[eidx] + n

@@ -96,7 +96,6 @@ def flow_meta_game(graph: CostGraph, *, budget: int = 1, tol: float = 1e-9,
     require_nonnegative_attacked(graph, "flow")
     B, att = budget_semantics(graph, budget)
     exact = att is not None
-    E = graph.n_edges
     # an upper bound on W_NE: what Algorithm 1's path concedes to its best attack
     heur, ub, _ = heuristic_bound(graph, budget, B, att)
     # every equilibrium path costs W_NE <= ub against the attacker's mix, hence its floor cost
@@ -104,10 +103,33 @@ def flow_meta_game(graph: CostGraph, *, budget: int = 1, tol: float = 1e-9,
     arcs = graph.ellipse_arcs(ub, att if exact else None)
     at, ah, ae = graph.arc_tail[arcs], graph.arc_head[arcs], graph.arc_edge[arcs]
     nA = ae.size
-    nodes, inv = np.unique(np.concatenate([at, ah]), return_inverse=True)
-    ti, hi = inv[:nA], inv[nA:]
     cand = np.flatnonzero(att) if exact else np.unique(ae[graph.delta[ae] > 0])
     nC = cand.size
+    lp = _flow_lp(graph, at, ah, ae, cand, B, exact)
+    res = _solve_flow_lp(lp, nA, nC, method, time_limit)
+    value = float(res.fun)
+    f = res.x[:nA]
+    q = np.zeros(graph.n_edges)
+    if nC:
+        q[cand] = np.clip(-np.asarray(res.ineqlin.marginals), 0.0, 1.0)
+
+    return finish_flow(graph, solver="flow", at=at, ae=ae, f=f, q=q, value=value, budget=budget,
+                       B=B, att=att, heur=heur, tol=tol, t0=t0, rounds=1,
+                       what=f"flow LP (HiGHS, {nA} arcs, {nC} attack rows, t "
+                            f"{'free' if exact else '>= 0'}, B={B}"
+                            f"{', exact attackable set' if exact else ', at-most-B game'})")
+
+
+def _flow_lp(graph: CostGraph, at: np.ndarray, ah: np.ndarray, ae: np.ndarray,
+             cand: np.ndarray, B: int, exact: bool) -> dict:
+    """The edge-usage LP (module docstring; Eq. MGZS-sol) over arcs ``at -> ah`` of edges ``ae``.
+
+    Variables ``[f (one per arc), t, u (one per candidate, only if B > 1)]``; returns the
+    ``linprog`` arguments ``c, A_ub, b_ub, A_eq, b_eq, bounds``.
+    """
+    nA, nC = ae.size, cand.size
+    nodes, inv = np.unique(np.concatenate([at, ah]), return_inverse=True)
+    ti, hi = inv[:nA], inv[nA:]
     use_u = B > 1 and nC > 0
     nvar = nA + 1 + (nC if use_u else 0)
     c = np.zeros(nvar)
@@ -121,46 +143,48 @@ def flow_meta_game(graph: CostGraph, *, budget: int = 1, tol: float = 1e-9,
     b_eq = np.zeros(nodes.size)
     b_eq[np.searchsorted(nodes, graph.source)] = 1.0
     b_eq[np.searchsorted(nodes, graph.target)] = -1.0
-    A_ub = None
-    if nC:
-        row_of_edge = np.full(E, -1, dtype=np.int64)
-        row_of_edge[cand] = np.arange(nC)
-        sel = np.flatnonzero(row_of_edge[ae] >= 0)
-        r = row_of_edge[ae[sel]]
-        rows = [r, np.arange(nC)]
-        cols = [sel, np.full(nC, nA)]
-        vals = [graph.delta[ae[sel]], -np.ones(nC)]
-        if use_u:
-            rows.append(np.arange(nC))
-            cols.append(nA + 1 + np.arange(nC))
-            vals.append(-np.ones(nC))
-        A_ub = sp.csr_array((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-                            shape=(nC, nvar))
     bounds = np.zeros((nvar, 2))
     bounds[:, 1] = np.inf
     if exact:
         bounds[nA, 0] = -np.inf
+    return dict(c=c, A_ub=_attack_rows(graph, ae, cand, nvar, use_u),
+                b_ub=np.zeros(nC) if nC else None, A_eq=A_eq, b_eq=b_eq, bounds=bounds)
+
+
+def _attack_rows(graph: CostGraph, ae: np.ndarray, cand: np.ndarray, nvar: int,
+                 use_u: bool) -> sp.csr_array | None:
+    """Rows ``delta_e x_e - t (- u_e) <= 0``, one per candidate edge (None without candidates)."""
+    nA, nC = ae.size, cand.size
+    if not nC:
+        return None
+    row_of_edge = np.full(graph.n_edges, -1, dtype=np.int64)
+    row_of_edge[cand] = np.arange(nC)
+    sel = np.flatnonzero(row_of_edge[ae] >= 0)
+    r = row_of_edge[ae[sel]]
+    rows = [r, np.arange(nC)]
+    cols = [sel, np.full(nC, nA)]
+    vals = [graph.delta[ae[sel]], -np.ones(nC)]
+    if use_u:
+        rows.append(np.arange(nC))
+        cols.append(nA + 1 + np.arange(nC))
+        vals.append(-np.ones(nC))
+    return sp.csr_array((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                        shape=(nC, nvar))
+
+
+def _solve_flow_lp(lp: dict, nA: int, nC: int, method: str, time_limit: float | None):
+    """Run HiGHS on the flow LP; ``SolverLimitError`` at its limit, ``MetaGameError`` on failure."""
     opts = dict(_HIGHS)
     if time_limit is not None:
         opts["time_limit"] = float(time_limit)
-    res = linprog(c, A_ub=A_ub, b_ub=np.zeros(nC) if nC else None, A_eq=A_eq, b_eq=b_eq,
-                  bounds=bounds, method=method, options=opts)
+    res = linprog(lp["c"], A_ub=lp["A_ub"], b_ub=lp["b_ub"], A_eq=lp["A_eq"], b_eq=lp["b_eq"],
+                  bounds=lp["bounds"], method=method, options=opts)
     if res.status == 1:
         raise SolverLimitError(f"flow LP ({nA} arcs, {nC} attack rows) stopped at its limit: "
                                f"{res.message}; use solver='double-oracle'")
     if res.status != 0 or res.x is None:
         raise MetaGameError(f"flow LP failed: {res.message}")
-    value = float(res.fun)
-    f = res.x[:nA]
-    q = np.zeros(E)
-    if nC:
-        q[cand] = np.clip(-np.asarray(res.ineqlin.marginals), 0.0, 1.0)
-
-    return finish_flow(graph, solver="flow", at=at, ae=ae, f=f, q=q, value=value, budget=budget,
-                       B=B, att=att, heur=heur, tol=tol, t0=t0, rounds=1,
-                       what=f"flow LP (HiGHS, {nA} arcs, {nC} attack rows, t "
-                            f"{'free' if exact else '>= 0'}, B={B}"
-                            f"{', exact attackable set' if exact else ', at-most-B game'})")
+    return res
 
 
 def finish_flow(graph: CostGraph, *, solver: str, at: np.ndarray, ae: np.ndarray, f: np.ndarray,

@@ -281,23 +281,40 @@ def log_plan(stream: rr.RecordingStream, route, *, sample=None,
     E, N = int(rm.n_edges), int(rm.n_nodes)
     use = np.asarray(meta.edge_usage, dtype=float)
     att = np.asarray(meta.attack_marginals, dtype=float)
-    tail = np.asarray(rm.tail, dtype=np.int64)
-    head = np.asarray(rm.head, dtype=np.int64)
     enu = np.column_stack([rm.east, rm.north, rm.up]).astype(np.float64)
     latlon = np.column_stack([rm.lat, rm.lon]).astype(np.float64)
-    ids = rm.node_ids
     logged: list[str] = []
-    messages: list[str] = []
 
     def log(path: str, *what) -> None:
         stream.log(path, *what, static=True)
         logged.append(path)
 
-    # nodes
+    labels = N <= max_labels and E <= max_labels
+    _log_nodes(log, rm, meta, enu, latlon, max_labels)
+    _log_edges(log, rm, use, att, enu, latlon, max_labels)
+    _log_heuristic(log, route, meta, enu, latlon)
+    if sample is not None:
+        _log_sample(log, rm, sample, enu)
+    _log_mixes(log, route)
+
+    # per-edge stage policies (Eq. V_k - lvl1) on the stage timeline, in bulk
+    edges = list(range(E)) if policy_edges is None else [int(e) for e in policy_edges]
+    for e, name in zip(edges, ent.edge_names(rm, edges)):
+        _log_policy(stream, route, e, name, logged)
+
+    messages = _plan_messages(route, sample, len(edges), labels, max_labels)
+    _log_events(stream, messages)
+    logged.append(ent.EVENTS)
+    return logged, messages, labels
+
+
+def _log_nodes(log, rm, meta, enu: np.ndarray, latlon: np.ndarray, max_labels: int) -> None:
+    """Roadmap nodes in 3D and on the map; start/goal coloured, labels within the limit."""
+    N = int(rm.n_nodes)
+    ids = rm.node_ids
     colors = np.tile(np.asarray(ent.NODE_COLOR, dtype=np.uint8), (N, 1))
     colors[int(rm.start)] = ent.START_COLOR
     colors[int(rm.goal)] = ent.GOAL_COLOR
-    labels = N <= max_labels and E <= max_labels
     if N <= max_labels:
         node_labels = [str(n) for n in ids]
     else:
@@ -311,7 +328,14 @@ def log_plan(stream: rr.RecordingStream, route, *, sample=None,
     log(ent.MAP_NODES, rr.GeoPoints(lat_lon=latlon, colors=colors,
                                     radii=_ui(max(1.0, 5.0 * shrink))))
 
-    # edges: colour/width = P(use), label P(use)/P(att); attack markers at midpoints
+
+def _log_edges(log, rm, use: np.ndarray, att: np.ndarray, enu: np.ndarray,
+               latlon: np.ndarray, max_labels: int) -> None:
+    """Edges coloured/widened by P(use), labelled P(use)/P(att); attack markers at midpoints
+    (Eq. MGZS-sol: ``meta.edge_usage``, ``meta.attack_marginals``)."""
+    E = int(rm.n_edges)
+    tail = np.asarray(rm.tail, dtype=np.int64)
+    head = np.asarray(rm.head, dtype=np.int64)
     ecolors = ent.color_ramp(use)
     ewidth = _ui(1.0 + 4.0 * np.clip(use, 0, 1))
     strips = np.stack([enu[tail], enu[head]], axis=1)
@@ -331,7 +355,9 @@ def log_plan(stream: rr.RecordingStream, route, *, sample=None,
     log(ent.MAP_ATTACKS, rr.GeoPoints(lat_lon=mid_geo, colors=np.tile(ent.ATTACK_COLOR,
                                       (len(hit), 1)), radii=_ui(3.0 + 9.0 * att[hit])))
 
-    # Algorithm 1's path and the sampled path
+
+def _log_heuristic(log, route, meta, enu: np.ndarray, latlon: np.ndarray) -> None:
+    """Algorithm 1's path in 3D (labelled with L_SEA) and on the map."""
     h = np.asarray(meta.heuristic_path, dtype=np.int64)
     h_label = (f"Algorithm 1: {_fmt_path(route.heuristic_path, 12)} "
                f"(L_SEA={route.heuristic_value:.6g})")
@@ -339,10 +365,10 @@ def log_plan(stream: rr.RecordingStream, route, *, sample=None,
                                              radii=_ui(2.0), labels=[h_label]))
     log(ent.MAP_HEURISTIC, rr.GeoLineStrings(lat_lon=[latlon[h]], colors=[ent.HEURISTIC_COLOR],
                                              radii=_ui(2.0)))
-    if sample is not None:
-        _log_sample(log, rm, sample, enu)
 
-    # the mixed strategies: bar charts + legend
+
+def _log_mixes(log, route) -> None:
+    """The mixed strategies (Eq. MGZS-sol): bar charts of the path/attack mixes + legend."""
     routes = route.routes
     attacks = route.attacks
     log(ent.ROUTE_PATHS, rr.BarChart(np.asarray([q for _, q in routes], dtype=float),
@@ -352,21 +378,21 @@ def log_plan(stream: rr.RecordingStream, route, *, sample=None,
     log(ent.ROUTE_LEGEND, rr.TextDocument(_legend(route, routes, attacks),
                                           media_type=rr.MediaType.MARKDOWN))
 
-    # per-edge stage policies (Eq. V_k - lvl1) on the stage timeline, in bulk
-    edges = list(range(E)) if policy_edges is None else [int(e) for e in policy_edges]
-    for e, name in zip(edges, ent.edge_names(rm, edges)):
-        _log_policy(stream, route, e, name, logged)
 
-    # events
-    messages.append(f"plan '{rm.name}': {N} nodes, {E} edges, {ids[rm.start]} -> {ids[rm.goal]}; "
-                    f"W_NE = {route.value:.10g} (solver {route.solver}), attack budget "
-                    f"{meta.budget}")
-    messages.append(f"Algorithm 1: {_fmt_path(route.heuristic_path, 12)}, L_SEA = "
-                    f"{route.heuristic_value:.10g}")
-    if len(edges) == E:
+def _plan_messages(route, sample, n_policy: int, labels: bool, max_labels: int) -> list[str]:
+    """The plan's event messages: summary, Algorithm 1, policy coverage, labels, sample."""
+    rm, meta = route.roadmap, route.meta
+    E, N = int(rm.n_edges), int(rm.n_nodes)
+    ids = rm.node_ids
+    messages = [f"plan '{rm.name}': {N} nodes, {E} edges, {ids[rm.start]} -> {ids[rm.goal]}; "
+                f"W_NE = {route.value:.10g} (solver {route.solver}), attack budget "
+                f"{meta.budget}",
+                f"Algorithm 1: {_fmt_path(route.heuristic_path, 12)}, L_SEA = "
+                f"{route.heuristic_value:.10g}"]
+    if n_policy == E:
         messages.append(f"stage policies logged for all {E} edges")
     else:
-        messages.append(f"stage policies logged for {len(edges)} of {E} edges (those with "
+        messages.append(f"stage policies logged for {n_policy} of {E} edges (those with "
                         "non-zero use or attack probability; the roadmap has more than "
                         "the per-edge logging limit)")
     if not labels:
@@ -375,12 +401,15 @@ def log_plan(stream: rr.RecordingStream, route, *, sample=None,
     if sample is not None:
         messages.append(f"sampled path: {_fmt_path(sample.nodes, 12)} "
                         f"(P = {sample.probability:.6g})")
-    # at stage 0 of the stage timeline (bulk, so the stream's own clock is left alone)
+    return messages
+
+
+def _log_events(stream: rr.RecordingStream, messages: list[str]) -> None:
+    """The messages as INFO text logs at stage 0 of the stage timeline (bulk, so the stream's
+    own clock is left alone)."""
     stream.send_columns(ent.EVENTS, indexes=[rr.TimeColumn(ent.STAGE_TIMELINE,
                                                            sequence=[0] * len(messages))],
                         columns=rr.TextLog.columns(text=messages, level=["INFO"] * len(messages)))
-    logged.append(ent.EVENTS)
-    return logged, messages, labels
 
 
 def _log_sample(log, rm, sample, enu: np.ndarray) -> None:

@@ -158,6 +158,23 @@ def _match(rm: Any, first: MissionItem, wps: list, tol: float, source: str):
     lon = np.array([it.lon for it in wps])
     we, wn = geodetic_to_local(lat, lon, np.zeros_like(lat), origin)
     walt = np.array([_rel_alt(it, origin[2]) for it in wps])
+    starts = _start_nodes(rm, first, tol, source, origin)
+    found, (i, node) = _walk_stages(_roadmap_adjacency(rm), _boundary_cache(rm, origin),
+                                    (we, wn, walt), tol, starts)
+    if found is not None:
+        s, steps = found
+        path = [s] + [n for _, _, n in steps]
+        edges = [e for e, _, _ in steps]
+        rev = [r for _, r, _ in steps]
+        return path, edges, rev, [it.seq for it in wps]
+    it = wps[min(i, len(wps) - 1)]
+    raise ReplayError(f"{source}: the mission's waypoints do not follow roadmap '{rm.name}': "
+                      f"waypoint seq {it.seq} ({it.lat:.7f}, {it.lon:.7f}) is no stage boundary "
+                      f"of an edge from node {rm.node_ids[node]!r} (tolerance {tol:g} m)")
+
+
+def _start_nodes(rm: Any, first: MissionItem, tol: float, source: str, origin: tuple) -> list:
+    """Roadmap nodes within ``tol`` of the first waypoint, nearest first (else ReplayError)."""
     ne, nn = geodetic_to_local(np.asarray(rm.lat), np.asarray(rm.lon),
                                np.zeros(rm.n_nodes), origin)
     fe, fn = geodetic_to_local([first.lat], [first.lon], [0.0], origin)
@@ -168,13 +185,23 @@ def _match(rm: Any, first: MissionItem, wps: list, tol: float, source: str):
         raise ReplayError(f"{source}: the mission starts at ({first.lat:.7f}, {first.lon:.7f}), "
                           f"{d0[i]:.1f} m from the nearest node {rm.node_ids[i]!r} of roadmap "
                           f"'{rm.name}' (tolerance {tol:g} m): not a mission over this roadmap")
-    out: dict[tuple[int, bool], tuple] = {}
+    return starts
+
+
+def _roadmap_adjacency(rm: Any) -> dict[int, list]:
+    """``node -> [(edge, reversed, next node)]``; both directions on undirected roadmaps."""
     adj: dict[int, list] = {}
     for e in range(rm.n_edges):
         a, b = int(rm.tail[e]), int(rm.head[e])
         adj.setdefault(a, []).append((e, False, b))
         if not rm.directed:
             adj.setdefault(b, []).append((e, True, a))
+    return adj
+
+
+def _boundary_cache(rm: Any, origin: tuple):
+    """``(edge, reversed) -> (east, north, alt)`` of its K_e stage ends (start dropped), cached."""
+    out: dict[tuple[int, bool], tuple] = {}
 
     def boundaries(e: int, r: bool):
         if (e, r) not in out:
@@ -182,13 +209,23 @@ def _match(rm: Any, first: MissionItem, wps: list, tol: float, source: str):
             ee, nn_ = geodetic_to_local(la, lo, np.zeros_like(la), origin)
             out[(e, r)] = (ee[1:], nn_[1:], np.asarray(al)[1:])
         return out[(e, r)]
+    return boundaries
 
+
+def _walk_stages(adj: dict, boundaries, wpts: tuple, tol: float, starts: list):
+    """Depth-first match of the waypoints to stage boundaries, from each start node in turn.
+
+    Returns ``((start, [(edge, reversed, next node), ...]), deepest)`` on success, else
+    ``(None, deepest)`` with ``deepest = [waypoint index, node]`` of the furthest partial match.
+    """
+    we, wn, walt = wpts
+    n = len(we)
     deepest = [0, starts[0]]
     dead: set[tuple[int, int]] = set()
-    sys.setrecursionlimit(max(sys.getrecursionlimit(), 4 * len(wps) + 100))
+    sys.setrecursionlimit(max(sys.getrecursionlimit(), 4 * n + 100))
 
     def walk(node: int, i: int) -> list | None:
-        if i == len(wps):
+        if i == n:
             return []
         if (node, i) in dead:
             return None
@@ -197,7 +234,7 @@ def _match(rm: Any, first: MissionItem, wps: list, tol: float, source: str):
         for e, r, nxt in adj.get(node, []):
             be, bn, ba = boundaries(e, r)
             K = len(be)
-            if i + K > len(wps):
+            if i + K > n:
                 continue
             ok = np.hypot(we[i:i + K] - be, wn[i:i + K] - bn) <= tol
             alt_ok = np.isnan(walt[i:i + K]) | (np.abs(walt[i:i + K] - ba) <= ALT_TOLERANCE)
@@ -211,15 +248,8 @@ def _match(rm: Any, first: MissionItem, wps: list, tol: float, source: str):
     for s in starts:
         steps = walk(s, 0)
         if steps is not None:
-            path = [s] + [n for _, _, n in steps]
-            edges = [e for e, _, _ in steps]
-            rev = [r for _, r, _ in steps]
-            return path, edges, rev, [it.seq for it in wps]
-    i, node = deepest
-    it = wps[min(i, len(wps) - 1)]
-    raise ReplayError(f"{source}: the mission's waypoints do not follow roadmap '{rm.name}': "
-                      f"waypoint seq {it.seq} ({it.lat:.7f}, {it.lon:.7f}) is no stage boundary "
-                      f"of an edge from node {rm.node_ids[node]!r} (tolerance {tol:g} m)")
+            return (s, steps), deepest
+    return None, deepest
 
 
 def _rel_alt(it: MissionItem, origin_alt: float) -> float:

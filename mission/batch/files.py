@@ -168,6 +168,39 @@ def parse_batch(data: dict, *, path: str | os.PathLike | None = None,
     src = os.fspath(path) if path is not None else None
     base_dir = os.path.abspath(os.fspath(base_dir) if base_dir is not None else (
         os.path.dirname(src) or "." if src else "."))
+    defaults, tables = _check_document(data, src, connect)
+    jobs: list[Job] = []
+    for number, table in enumerate(tables, 1):
+        name = table.get("name")
+        label = f"job {number}" + (f" ({name!r})" if type(name) is str else "")
+
+        def err(msg, key=None, _label=label):
+            return BatchError(msg, path=src, job=_label, key=key)
+
+        check_keys(table, JOB_KEYS, err)
+        for k, v in table.items():
+            if k != "sweep":
+                check_value(k, v, err)
+        merged = _merge_defaults(defaults, table)
+        axes = sweep_axes(merged.pop("sweep", None), err)
+        repeat = merged.pop("repeat", 1)
+        merged.pop("name", None)
+        merged.setdefault("action", "plan")
+        merged.setdefault("seed", 0)
+        if name is None:
+            name = _default_name(merged, axes)
+        for combo in itertools.product(*[a[2] for a in axes]):
+            action, params, sweep = _sweep_point(merged, axes, combo, connect, err)
+            for p, full in _repeats(name, params, sweep, repeat):
+                job = Job(index=len(jobs), name=full, base=name, action=action, params=p,
+                          sweep=dict(sweep), number=number, source=src, base_dir=base_dir)
+                key = job_key(action, p, job.roadmap_path())
+                jobs.append(replace(job, key=key))
+    return tuple(jobs)
+
+
+def _check_document(data: Any, src: str | None, connect: Any) -> tuple[dict, list]:
+    """Check the batch's top level and its ``[defaults]``; return the defaults and job tables."""
 
     def top_err(msg, key=None):
         return BatchError(msg, path=src, key=key)
@@ -192,70 +225,65 @@ def parse_batch(data: dict, *, path: str | os.PathLike | None = None,
         raise top_err("must be [[job]] tables", "job")
     if connect is not None and type(connect) is not str:
         raise top_err(f"connect must be a URL string, got {describe(connect)}")
-    jobs: list[Job] = []
-    for number, table in enumerate(tables, 1):
-        name = table.get("name")
-        label = f"job {number}" + (f" ({name!r})" if type(name) is str else "")
+    return defaults, tables
 
-        def err(msg, key=None, _label=label):
-            return BatchError(msg, path=src, job=_label, key=key)
 
-        check_keys(table, JOB_KEYS, err)
-        for k, v in table.items():
-            if k != "sweep":
-                check_value(k, v, err)
-        sw = table.get("sweep")
-        own = set(table) | (set(sw) if type(sw) is dict else set())
-        base = copy.deepcopy(defaults)
-        for mine, theirs in _CONFLICTS:
-            if own & mine:
-                for k in theirs - own:
-                    base.pop(k, None)
-        merged = {**base, **copy.deepcopy(table)}
-        if type(base.get("generate")) is dict and type(table.get("generate")) is dict:
-            merged["generate"] = {**base["generate"], **table["generate"]}
-        axes = sweep_axes(merged.pop("sweep", None), err)
-        repeat = merged.pop("repeat", 1)
-        merged.pop("name", None)
-        merged.setdefault("action", "plan")
-        merged.setdefault("seed", 0)
-        if name is None:
-            swept = {a[0]: a[2][0] for a in axes}
-            g = merged.get("generate") or {}
-            stem = (Path(merged["roadmap"]).stem if "roadmap" in merged
-                    else g.get("kind", swept.get("generate.kind", "job")))
-            name = f"{stem}-{merged.get('action', swept.get('action', 'plan'))}"
-        for combo in itertools.product(*[a[2] for a in axes]):
-            params = copy.deepcopy(merged)
-            for (dotted, path_, _), value in zip(axes, combo):
-                assign(params, path_, value, err, dotted)
-            check_job(params, err)
-            action = params.pop("action")
-            for k, only in ONLY_FOR.items():
-                if action not in only:
-                    params.pop(k, None)
-            if action == "fly" and connect is not None:
-                params["connect"] = connect
-            if action == "simulate":
-                params.setdefault("runs", DEFAULT_RUNS)
-            sweep = {a[0]: v for a, v in zip(axes, combo)}
-            explicit_gen_seed = "generate" in params and "seed" in params["generate"]
-            for i in range(repeat):
-                p = copy.deepcopy(params)
-                p["seed"] = params["seed"] + i
-                if "generate" in p:
-                    p["generate"]["seed"] = (params["generate"]["seed"] + i if explicit_gen_seed
-                                             else p["seed"])
-                shown = [f"{k}={show(v)}" for k, v in sweep.items()]
-                if repeat > 1:
-                    shown.append(f"seed={p['seed']}")
-                full = f"{name}[{','.join(shown)}]" if shown else name
-                job = Job(index=len(jobs), name=full, base=name, action=action, params=p,
-                          sweep=dict(sweep), number=number, source=src, base_dir=base_dir)
-                key = job_key(action, p, job.roadmap_path())
-                jobs.append(replace(job, key=key))
-    return tuple(jobs)
+def _merge_defaults(defaults: dict, table: dict) -> dict:
+    """A job table over (a copy of) the defaults, dropping defaults that conflict with it."""
+    sw = table.get("sweep")
+    own = set(table) | (set(sw) if type(sw) is dict else set())
+    base = copy.deepcopy(defaults)
+    for mine, theirs in _CONFLICTS:
+        if own & mine:
+            for k in theirs - own:
+                base.pop(k, None)
+    merged = {**base, **copy.deepcopy(table)}
+    if type(base.get("generate")) is dict and type(table.get("generate")) is dict:
+        merged["generate"] = {**base["generate"], **table["generate"]}
+    return merged
 
+
+def _default_name(merged: dict, axes: list) -> str:
+    """The name of an unnamed job: ``<roadmap stem or generator kind>-<action>``."""
+    swept = {a[0]: a[2][0] for a in axes}
+    g = merged.get("generate") or {}
+    stem = (Path(merged["roadmap"]).stem if "roadmap" in merged
+            else g.get("kind", swept.get("generate.kind", "job")))
+    return f"{stem}-{merged.get('action', swept.get('action', 'plan'))}"
+
+
+def _sweep_point(merged: dict, axes: list, combo: tuple, connect: str | None,
+                 err) -> tuple[str, dict, dict]:
+    """One point of a job's sweep: its checked action, params and ``{dotted key: value}``."""
+    params = copy.deepcopy(merged)
+    for (dotted, path_, _), value in zip(axes, combo):
+        assign(params, path_, value, err, dotted)
+    check_job(params, err)
+    action = params.pop("action")
+    for k, only in ONLY_FOR.items():
+        if action not in only:
+            params.pop(k, None)
+    if action == "fly" and connect is not None:
+        params["connect"] = connect
+    if action == "simulate":
+        params.setdefault("runs", DEFAULT_RUNS)
+    sweep = {a[0]: v for a, v in zip(axes, combo)}
+    return action, params, sweep
+
+
+def _repeats(name: str, params: dict, sweep: dict, repeat: int):
+    """Yield ``(params, full name)`` for each repeat of a sweep point (seeds seed, seed+1, ...)."""
+    explicit_gen_seed = "generate" in params and "seed" in params["generate"]
+    for i in range(repeat):
+        p = copy.deepcopy(params)
+        p["seed"] = params["seed"] + i
+        if "generate" in p:
+            p["generate"]["seed"] = (params["generate"]["seed"] + i if explicit_gen_seed
+                                     else p["seed"])
+        shown = [f"{k}={show(v)}" for k, v in sweep.items()]
+        if repeat > 1:
+            shown.append(f"seed={p['seed']}")
+        yield p, (f"{name}[{','.join(shown)}]" if shown else name)
 
 def load_batch(path: str | os.PathLike, *, connect: str | None = None) -> tuple[Job, ...]:
     """Read a batch file (TOML) and expand it into jobs.

@@ -146,62 +146,81 @@ def plot_results(results: str | os.PathLike, out_dir: str | os.PathLike) -> Plot
     figures, tables, text = [], [], []
     for name, grows in groups.items():
         x, lines = _axes(grows)
-        series: dict[tuple, dict] = {}
-        for r in grows:
-            sw = r.get("sweep") or {}
-            lk = tuple(sw.get(k) for k in lines)
-            series.setdefault(lk, {}).setdefault(sw.get(x) if x else None, []).append(r)
+        series = _series(grows, x, lines)
         metrics = _metrics(grows)
-        table = {"group": name, "x": x, "lines": lines, "jobs": len(grows), "rows": [],
-                 "metrics": [m for m, _ in metrics]}
-        for lk, by_x in series.items():
-            for xv in sorted(by_x, key=lambda v: (v is None, v if _number(v) else str(v))):
-                rs = by_x[xv]
-                entry = {"line": dict(zip(lines, lk)), "x": xv, "jobs": len(rs)}
-                for m, _ in metrics:
-                    entry[m], entry[m + "_se"] = _mean_se([r.get(m) for r in rs])
-                table["rows"].append(entry)
-        check = _solver_check(grows, lines)
-        if check:
-            table["solver_check"] = check
+        table = _group_table(name, grows, x, lines, series, metrics)
         tables.append(table)
         text.append(_render(table))
         if x is None:
             continue
-        ncol = 3
-        nrow = -(-len(metrics) // ncol)
-        fig, axs = plt.subplots(nrow, ncol, figsize=(5 * ncol, 4 * nrow), squeeze=False)
-        panels = list(axs.flat)
-        for ax in panels[len(metrics):]:
-            ax.set_visible(False)
-        markers = itertools.cycle("os^vD<>p*")
-        for lk, by_x in series.items():
-            xs = sorted(by_x)
-            label = ", ".join(f"{k}={_fmt(v)}" for k, v in zip(lines, lk)) or None
-            mk = next(markers)
-            for ax, (m, title) in zip(panels, metrics):
-                stats = [_mean_se([r.get(m) for r in by_x[xv]]) for xv in xs]
-                ax.errorbar(xs, [s[0] for s in stats], yerr=[s[1] for s in stats], marker=mk,
-                            capsize=2, label=label, linewidth=1.2, markersize=4)
-        for ax, (m, title) in zip(panels, metrics):
-            ax.set_xlabel("N (nodes)" if x == "generate.n" else x)
-            ax.set_title(title, fontsize=10)
-            ax.grid(True, alpha=0.3)
-            if m != "ratio":
-                ax.set_ylim(-0.02, 1.02)
-        if lines:
-            axs[0][0].legend(fontsize=8)
-        fig.suptitle(f"{name} ({len(grows)} jobs)")
-        fig.tight_layout()
-        path = os.path.join(out_dir, f"{_safe(name)}.png")
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
-        figures.append(path)
+        figures.append(_draw_group(plt, name, grows, x, lines, series, metrics, out_dir))
     summary = "\n\n".join(text)
     with open(os.path.join(out_dir, "summary.txt"), "w", encoding="utf-8") as f:
         f.write(summary + "\n")
     return PlotResult(figures=tuple(figures), summary=summary, tables=tables)
 
+
+
+def _series(grows: list[dict], x: str | None, lines: list[str]) -> dict[tuple, dict]:
+    """A group's rows by line (the values of ``lines``), then by x value."""
+    series: dict[tuple, dict] = {}
+    for r in grows:
+        sw = r.get("sweep") or {}
+        lk = tuple(sw.get(k) for k in lines)
+        series.setdefault(lk, {}).setdefault(sw.get(x) if x else None, []).append(r)
+    return series
+
+
+def _group_table(name: str, grows: list[dict], x: str | None, lines: list[str],
+                 series: dict[tuple, dict], metrics: list[tuple[str, str]]) -> dict:
+    """A group's summary table: the mean and standard error of each metric per line and x."""
+    table = {"group": name, "x": x, "lines": lines, "jobs": len(grows), "rows": [],
+             "metrics": [m for m, _ in metrics]}
+    for lk, by_x in series.items():
+        for xv in sorted(by_x, key=lambda v: (v is None, v if _number(v) else str(v))):
+            rs = by_x[xv]
+            entry = {"line": dict(zip(lines, lk)), "x": xv, "jobs": len(rs)}
+            for m, _ in metrics:
+                entry[m], entry[m + "_se"] = _mean_se([r.get(m) for r in rs])
+            table["rows"].append(entry)
+    check = _solver_check(grows, lines)
+    if check:
+        table["solver_check"] = check
+    return table
+
+
+def _draw_group(plt, name: str, grows: list[dict], x: str, lines: list[str],
+                series: dict[tuple, dict], metrics: list[tuple[str, str]], out_dir: str) -> str:
+    """Draw one group (a panel per metric, a line per ``lines`` value) to a PNG; its path."""
+    ncol = 3
+    nrow = -(-len(metrics) // ncol)
+    fig, axs = plt.subplots(nrow, ncol, figsize=(5 * ncol, 4 * nrow), squeeze=False)
+    panels = list(axs.flat)
+    for ax in panels[len(metrics):]:
+        ax.set_visible(False)
+    markers = itertools.cycle("os^vD<>p*")
+    for lk, by_x in series.items():
+        xs = sorted(by_x)
+        label = ", ".join(f"{k}={_fmt(v)}" for k, v in zip(lines, lk)) or None
+        mk = next(markers)
+        for ax, (m, title) in zip(panels, metrics):
+            stats = [_mean_se([r.get(m) for r in by_x[xv]]) for xv in xs]
+            ax.errorbar(xs, [s[0] for s in stats], yerr=[s[1] for s in stats], marker=mk,
+                        capsize=2, label=label, linewidth=1.2, markersize=4)
+    for ax, (m, title) in zip(panels, metrics):
+        ax.set_xlabel("N (nodes)" if x == "generate.n" else x)
+        ax.set_title(title, fontsize=10)
+        ax.grid(True, alpha=0.3)
+        if m != "ratio":
+            ax.set_ylim(-0.02, 1.02)
+    if lines:
+        axs[0][0].legend(fontsize=8)
+    fig.suptitle(f"{name} ({len(grows)} jobs)")
+    fig.tight_layout()
+    path = os.path.join(out_dir, f"{_safe(name)}.png")
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
 
 def _metrics(rows: list[dict]) -> list[tuple[str, str]]:
     """The panels of a group: METRICS, and the tracked path's two when the jobs track one."""

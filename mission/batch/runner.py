@@ -17,20 +17,20 @@ finished and raises :class:`BatchInterrupted`.
 
 from __future__ import annotations
 
-import multiprocessing
 import os
 import signal
 import sys
 import threading
 import time
 from collections import deque
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
 from planner.errors import BatchError
 
+from mission.batch.engines import (_Dask, _Processes, _init_worker,  # noqa: F401 - re-exported
+                                   _watch_parent, _zombie)
 from mission.batch.files import Job, jobs_from
 from mission.batch.job import run_job
 from mission.batch.results import (append_row, build_row, open_journal, read_rows, relabel,
@@ -94,118 +94,9 @@ class BatchInterrupted(KeyboardInterrupt):
         self.result = result
 
 
-def _init_worker(batch_pid: int) -> None:
-    # the parent handles Ctrl-C for the whole batch; a worker must not die of it mid-row
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    threading.Thread(target=_watch_parent, args=(batch_pid, os.getppid()), daemon=True,
-                     name="batch-parent-watch").start()
-
-
-def _watch_parent(batch_pid: int, ppid: int) -> None:
-    """A worker whose batch was killed (SIGKILL: no cleanup) ends itself within a second."""
-    while True:
-        time.sleep(0.5)
-        try:
-            os.kill(batch_pid, 0)
-            alive = os.getppid() == ppid and not _zombie(batch_pid)
-        except (ProcessLookupError, PermissionError):  # gone (or the pid is someone else's)
-            alive = False
-        if not alive:
-            os._exit(1)
-
-
-def _zombie(pid: int) -> bool:
-    """A killed batch that its parent has not reaped yet still has a pid (Linux: state Z)."""
-    try:
-        with open(f"/proc/{pid}/stat", "rb") as f:
-            return f.read().rsplit(b")", 1)[1].split()[0] == b"Z"
-    except (OSError, IndexError):
-        return False
-
-
 def _exclusive(job: Job):
     """Jobs sharing a group run one at a time (fly jobs on the same vehicle)."""
     return ("fly", job.params.get("connect")) if job.action == "fly" else None
-
-
-class _Processes:
-    name = "processes"
-
-    def __init__(self, workers: int):
-        self.workers = workers
-        method = "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() \
-            else "spawn"
-        self.ctx = multiprocessing.get_context(method)
-        if method == "forkserver":  # workers fork from a server that has the planner imported
-            self.ctx.set_forkserver_preload(["mission.batch.job", "planner.route",
-                                             "mission.flight.simulate"])
-        self.pool = self._new()
-
-    def _new(self) -> ProcessPoolExecutor:
-        return ProcessPoolExecutor(max_workers=self.workers, mp_context=self.ctx,
-                                   initializer=_init_worker, initargs=(os.getpid(),))
-
-    def submit(self, fn, *args):
-        return self.pool.submit(fn, *args)
-
-    def wait(self, futures, timeout):
-        return wait(futures, timeout=timeout, return_when=FIRST_COMPLETED)[0]
-
-    def restart(self) -> None:
-        self.close(kill=True)
-        self.pool = self._new()
-
-    def close(self, kill: bool = False) -> None:
-        procs = list((getattr(self.pool, "_processes", None) or {}).values())
-        if kill:
-            for p in procs:
-                try:
-                    p.terminate()
-                except (OSError, AttributeError):
-                    pass
-        self.pool.shutdown(wait=not kill, cancel_futures=True)
-        for p in procs if kill else ():
-            p.join(timeout=5)
-
-
-class _Dask:
-    name = "dask"
-
-    def __init__(self, workers: int, scheduler: str | None):
-        try:
-            from distributed import Client, LocalCluster
-        except ImportError as exc:
-            raise BatchError(f"engine 'dask' needs dask.distributed (pip install -e .[dask]): "
-                             f"{exc}", key="engine") from None
-        self.cluster = None
-        if scheduler:
-            self.client = Client(scheduler)
-        else:
-            self.cluster = LocalCluster(n_workers=workers, threads_per_worker=1,
-                                        host="127.0.0.1", dashboard_address=None,
-                                        processes=True)
-            self.client = Client(self.cluster)
-        info = self.client.scheduler_info()
-        self.workers = max(1, len(info.get("workers", {})) or workers)
-
-    def submit(self, fn, *args):
-        return self.client.submit(fn, *args, pure=False)
-
-    def wait(self, futures, timeout):
-        from distributed import wait as dwait
-
-        try:
-            return dwait(list(futures), timeout=timeout, return_when="FIRST_COMPLETED").done
-        except TimeoutError:
-            return set()
-
-    def restart(self) -> None:  # dask retries lost workers itself
-        pass
-
-    def close(self, kill: bool = False) -> None:
-        self.client.close()
-        if self.cluster is not None:
-            self.cluster.close()
 
 
 def _sigterm_as_interrupt():
@@ -259,28 +150,11 @@ def run_batch(path_or_jobs: Any, *, out: str | os.PathLike | None = None,
     Eq. (MGZS-sol), Algorithm 1.
     """
     t0 = time.perf_counter()
-    if engine not in ENGINES:
-        raise BatchError(f"unknown engine {engine!r}; expected one of "
-                         + ", ".join(map(repr, ENGINES)), key="engine")
-    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
-                                or workers < 0):
-        raise BatchError(f"must be an integer >= 0, got {workers!r}", key="workers")
-    if (resume or rrd) and out is None:
-        raise BatchError(f"{'resume' if resume else 'rrd'} needs an output folder (out)")
+    _check_options(engine, workers, resume, rrd, out)
     jobs = jobs_from(path_or_jobs, connect=connect)
     n_workers = (os.cpu_count() or 1) if workers is None else workers
     out_dir = None if out is None else os.fspath(out)
-    rows: dict[int, dict] = {}
-    if out_dir is not None:
-        os.makedirs(out_dir, exist_ok=True)
-        if resume:
-            done = {}
-            for r in read_rows(out_dir):
-                if r.get("status") == "ok":
-                    done[r["key"]] = r
-            for j in jobs:
-                if j.key in done:
-                    rows[j.index] = relabel(done[j.key], j)
+    rows = _reused_rows(out_dir, jobs, resume)
     reused = len(rows)
     todo = [j for j in jobs if j.index not in rows]
     run_id = f"{time.strftime('%Y%m%dT%H%M%S')}-{os.getpid()}"
@@ -316,14 +190,7 @@ def run_batch(path_or_jobs: Any, *, out: str | os.PathLike | None = None,
     except KeyboardInterrupt:
         interrupted = True
     finally:
-        if pool is not None:
-            pool.close(kill=interrupted)
-        if previous is not None:
-            signal.signal(signal.SIGTERM, previous)
-        if bar is not None:
-            bar.close()
-        if journal is not None:
-            journal.close()
+        _release(pool, interrupted, previous, bar, journal)
         ordered = [rows[i] for i in sorted(rows)]
         files = write_results(out_dir, ordered) if out_dir is not None else {}
     ok = sum(r["status"] == "ok" for r in ordered)
@@ -337,6 +204,45 @@ def run_batch(path_or_jobs: Any, *, out: str | os.PathLike | None = None,
         raise BatchInterrupted(result)
     return result
 
+
+def _check_options(engine: str, workers: Any, resume: bool, rrd: bool, out: Any) -> None:
+    """Reject an unknown engine, a bad worker count, and ``resume``/``rrd`` without ``out``."""
+    if engine not in ENGINES:
+        raise BatchError(f"unknown engine {engine!r}; expected one of "
+                         + ", ".join(map(repr, ENGINES)), key="engine")
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
+                                or workers < 0):
+        raise BatchError(f"must be an integer >= 0, got {workers!r}", key="workers")
+    if (resume or rrd) and out is None:
+        raise BatchError(f"{'resume' if resume else 'rrd'} needs an output folder (out)")
+
+
+def _reused_rows(out_dir: str | None, jobs, resume: bool) -> dict[int, dict]:
+    """Create ``out_dir``; with ``resume``, the ``ok`` rows it holds for these jobs, by index."""
+    rows: dict[int, dict] = {}
+    if out_dir is not None:
+        os.makedirs(out_dir, exist_ok=True)
+        if resume:
+            done = {}
+            for r in read_rows(out_dir):
+                if r.get("status") == "ok":
+                    done[r["key"]] = r
+            for j in jobs:
+                if j.key in done:
+                    rows[j.index] = relabel(done[j.key], j)
+    return rows
+
+
+def _release(pool, interrupted: bool, previous, bar, journal) -> None:
+    """Stop the pool (killing it if interrupted), restore SIGTERM, close the bar and journal."""
+    if pool is not None:
+        pool.close(kill=interrupted)
+    if previous is not None:
+        signal.signal(signal.SIGTERM, previous)
+    if bar is not None:
+        bar.close()
+    if journal is not None:
+        journal.close()
 
 def _progress(progress: bool | None, total: int, initial: int):
     show = sys.stderr.isatty() if progress is None else bool(progress)

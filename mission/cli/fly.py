@@ -38,6 +38,12 @@ def _attack_args(p: argparse.ArgumentParser) -> None:
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``fly`` and ``simulate`` subcommands to the ``secure-route`` parser."""
+    _register_fly(sub)
+    _register_simulate(sub)
+
+
+def _register_fly(sub: argparse._SubParsersAction) -> None:
+    """The ``fly`` subcommand and its options."""
     f = sub.add_parser("fly", help="fly one sortie with the live countermeasure scheduler",
                        description="Plan ROADMAP, draw the path to fly, upload it, arm, take off, "
                        "start the mission and switch the countermeasure stage by stage by the "
@@ -85,6 +91,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     f.add_argument("--timeout", type=float, default=None, help="give up the flight after S seconds")
     f.set_defaults(handler=run_fly, _parser=f)
 
+
+def _register_simulate(sub: argparse._SubParsersAction) -> None:
+    """The ``simulate`` subcommand and its options."""
     s = sub.add_parser("simulate", help="Monte Carlo of sorties (no flying)",
                        description="Play RUNS sorties of the secure mixed route against the "
                        "attacker (mission.flight.simulate.simulate): the empirical mean cost with a 95%% "
@@ -198,30 +207,8 @@ def run_fly(args: argparse.Namespace) -> int:
     """
     from mission.flight.fly import FlightInterrupted, fly
 
-    parser = args._parser
-    if args.connect is not None:
-        if args.speedup is not None:   # the attacker options play on the GCS side there
-            parser.error("--speedup applies to the embedded vehicle only (no --connect)")
-    if args.configure_output is not None and args.configure_output < 1:
-        parser.error(f"--configure-output must be an output channel >= 1, got {args.configure_output}")
-    if args.speedup is not None and not args.speedup > 0:
-        parser.error(f"--speedup must be > 0, got {args.speedup}")
-    observers = [] if args.json else [PrintObserver()]
-    route = recorder = None
-    if args.rrd or args.spawn:
-        # record live (the viewer, when asked, shows the flight as it happens); set up before
-        # flying so that a bad output path or a missing display fails before take-off
-        from planner.roadmap import load_roadmap
-        from planner.route import solve
-        from replay.flight import FlightRecorder
-
-        route = solve(load_roadmap(args.roadmap), solver=args.solver)
-        recorder = FlightRecorder(route, rrd=args.rrd, spawn=args.spawn)
-        observers.append(recorder)
-    from mission.flight.records import Fanout
-
-    observer = None if not observers else (
-        observers[0] if len(observers) == 1 else Fanout(observers))
+    _check_fly_args(args)
+    observer, route, recorder = _fly_observers(args)
     try:
         result = fly(route.roadmap if route is not None else args.roadmap, connect=args.connect,
                      seed=args.seed, attacker_seed=args.attacker_seed, speedup=args.speedup,
@@ -257,6 +244,40 @@ def run_fly(args: argparse.Namespace) -> int:
         return 1
     return 0
 
+
+
+def _check_fly_args(args: argparse.Namespace) -> None:
+    """Refuse (``parser.error``) option values ``fly`` cannot use."""
+    parser = args._parser
+    if args.connect is not None:
+        if args.speedup is not None:   # the attacker options play on the GCS side there
+            parser.error("--speedup applies to the embedded vehicle only (no --connect)")
+    if args.configure_output is not None and args.configure_output < 1:
+        parser.error(f"--configure-output must be an output channel >= 1, got {args.configure_output}")
+    if args.speedup is not None and not args.speedup > 0:
+        parser.error(f"--speedup must be > 0, got {args.speedup}")
+
+
+def _fly_observers(args: argparse.Namespace) -> tuple[Any, Any, Any]:
+    """The flight's observer (printed lines and/or a live rerun recorder), the route solved for
+    the recorder (else None) and the recorder (else None)."""
+    observers = [] if args.json else [PrintObserver()]
+    route = recorder = None
+    if args.rrd or args.spawn:
+        # record live (the viewer, when asked, shows the flight as it happens); set up before
+        # flying so that a bad output path or a missing display fails before take-off
+        from planner.roadmap import load_roadmap
+        from planner.route import solve
+        from replay.flight import FlightRecorder
+
+        route = solve(load_roadmap(args.roadmap), solver=args.solver)
+        recorder = FlightRecorder(route, rrd=args.rrd, spawn=args.spawn)
+        observers.append(recorder)
+    from mission.flight.records import Fanout
+
+    observer = None if not observers else (
+        observers[0] if len(observers) == 1 else Fanout(observers))
+    return observer, route, recorder
 
 # ------------------------------------------------------------------------------------- simulate
 def render_simulation(res: Any, route: Any) -> str:

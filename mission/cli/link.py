@@ -139,30 +139,10 @@ def run_upload(args) -> int:
                               signing_key=key, boot_seconds=0.0).start()
             url = vehicle.mavsdk_url if args.backend == "mavsdk" else vehicle.connect_url
         if args.backend == "mavsdk":
-            import mission.link.mission_transfer_mavsdk as transfer_mavsdk
-
-            if key is not None:
-                raise MissionError("--backend mavsdk cannot sign (MAVSDK's Python API has no "
-                                   "MAVLink 2 signing); use --backend pymavlink")
-            with transfer_mavsdk.open_mavsdk(url, timeout=10.0) as ml:
-                mission = _mission_for(args, roadmap, sample, baked,
-                                       ml.autopilot or AUTOPILOT_ARDUPILOT)
-                res = transfer_mavsdk.upload(ml, mission, verify=True)
-                autopilot = ml.autopilot
+            res, autopilot = _upload_mavsdk(args, url, key, roadmap, sample, baked)
         else:
-            from mission.flight.session import open_vehicle_link as _open
-            from mission.link.mission_transfer import upload
-
-            link = _open(url, key, None, poke=vehicle is not None)
-            try:
-                link.wait_ready(30.0)
-                mission = _mission_for(args, roadmap, sample, baked, link.autopilot)
-                res = upload(link, mission, timeout=args.timeout, item_timeout=args.item_timeout,
-                             retries=args.retries, verify=True,
-                             progress=None if not args.json else False)
-                autopilot = link.autopilot
-            finally:
-                link.close()
+            res, autopilot = _upload_pymavlink(args, url, key, vehicle is not None, roadmap,
+                                               sample, baked)
     finally:
         if vehicle is not None:
             vehicle.stop()
@@ -181,6 +161,41 @@ def run_upload(args) -> int:
               f"{'verified' if res.verified else 'NOT verified'}; {res.message}")
     return 0 if res.verified else 1
 
+
+
+def _upload_mavsdk(args, url: str, key, roadmap, sample, baked):
+    """Build the mission for the vehicle at ``url`` and upload it with MAVSDK: (result, autopilot)."""
+    from mission.link.items import AUTOPILOT_ARDUPILOT
+    import mission.link.mission_transfer_mavsdk as transfer_mavsdk
+
+    if key is not None:
+        raise MissionError("--backend mavsdk cannot sign (MAVSDK's Python API has no "
+                           "MAVLink 2 signing); use --backend pymavlink")
+    with transfer_mavsdk.open_mavsdk(url, timeout=10.0) as ml:
+        mission = _mission_for(args, roadmap, sample, baked,
+                               ml.autopilot or AUTOPILOT_ARDUPILOT)
+        res = transfer_mavsdk.upload(ml, mission, verify=True)
+        autopilot = ml.autopilot
+    return res, autopilot
+
+
+def _upload_pymavlink(args, url: str, key, poke: bool, roadmap, sample, baked):
+    """Build the mission for the vehicle at ``url`` and upload it with pymavlink: (result,
+    autopilot)."""
+    from mission.flight.session import open_vehicle_link as _open
+    from mission.link.mission_transfer import upload
+
+    link = _open(url, key, None, poke=poke)
+    try:
+        link.wait_ready(30.0)
+        mission = _mission_for(args, roadmap, sample, baked, link.autopilot)
+        res = upload(link, mission, timeout=args.timeout, item_timeout=args.item_timeout,
+                     retries=args.retries, verify=True,
+                     progress=None if not args.json else False)
+        autopilot = link.autopilot
+    finally:
+        link.close()
+    return res, autopilot
 
 def _write_items(items, path: Path, fmt: str | None, *, home_item: bool | None = None) -> str:
     from mission.link.files import write_plan, write_wpl

@@ -113,37 +113,18 @@ def _run(args: argparse.Namespace) -> int:
     results: dict[str, Any] = {"file": args.file}
     try:                                   # a viewer we started never outlives us
         if not is_rrd(args.file):
-            for opt, val in (("--headless", args.headless), ("--port", args.port)):
-                if val and not args.spawn:
-                    parser.error(f"{opt} with a telemetry log needs --spawn")
-            if args.output is None and not args.spawn:
-                parser.error("a telemetry log needs -o OUT.rrd (or --spawn) to record the flight")
+            _check_tlog_options(parser, args)
             viewer = _tlog(args, results)
             rrd = args.output
         else:
-            for opt, val in (("-o", args.output), ("--roadmap", args.roadmap),
-                             ("--mission", args.mission), ("--actuator", args.actuator)):
-                if val is not None:
-                    parser.error(f"{opt} applies to a telemetry log, not to a recording")
+            _check_rrd_options(parser, args)
             from replay.summary import summarize_rrd
 
             summarize_rrd(rrd, strict=not args.lenient)  # one-line error if cut short or corrupt
         if rrd is not None and args.summary:
-            from replay.summary import format_summary, summarize_rrd
-
-            s = summarize_rrd(rrd, strict=not args.lenient)
-            results["summary"] = _summary_dict(s)
-            if not args.json:
-                print(format_summary(s), flush=True)
+            _summary(args, rrd, results)
         if rrd is not None and args.screenshot:
-            from replay.screenshot import screenshot
-
-            shot = screenshot(rrd, args.screenshot, size=size, time=args.time)
-            results["screenshot"] = {"path": shot.path, "width": shot.width,
-                                     "height": shot.height}
-            if not args.json:
-                print(f"replay: screenshot {shot.path} ({shot.width}x{shot.height}, "
-                      f"{shot.seconds:.1f} s)", flush=True)
+            _screenshot(args, rrd, size, results)
         if viewer is None and is_rrd(args.file) and not (args.summary or args.screenshot):
             from replay.viewer import spawn_viewer
 
@@ -160,6 +141,46 @@ def _run(args: argparse.Namespace) -> int:
         if viewer is not None:
             viewer.stop()
 
+
+
+def _check_tlog_options(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """Refuse (``parser.error``) options a telemetry log cannot take without ``--spawn``."""
+    for opt, val in (("--headless", args.headless), ("--port", args.port)):
+        if val and not args.spawn:
+            parser.error(f"{opt} with a telemetry log needs --spawn")
+    if args.output is None and not args.spawn:
+        parser.error("a telemetry log needs -o OUT.rrd (or --spawn) to record the flight")
+
+
+def _check_rrd_options(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """Refuse (``parser.error``) the telemetry-log options given with a recording."""
+    for opt, val in (("-o", args.output), ("--roadmap", args.roadmap),
+                     ("--mission", args.mission), ("--actuator", args.actuator)):
+        if val is not None:
+            parser.error(f"{opt} applies to a telemetry log, not to a recording")
+
+
+def _summary(args: argparse.Namespace, rrd: str, results: dict) -> None:
+    """``--summary``: summarize the recording into ``results`` (and print it unless ``--json``)."""
+    from replay.summary import format_summary, summarize_rrd
+
+    s = summarize_rrd(rrd, strict=not args.lenient)
+    results["summary"] = _summary_dict(s)
+    if not args.json:
+        print(format_summary(s), flush=True)
+
+
+def _screenshot(args: argparse.Namespace, rrd: str, size: tuple[int, int], results: dict) -> None:
+    """``--screenshot``: render the recording to a PNG, noted in ``results`` (printed unless
+    ``--json``)."""
+    from replay.screenshot import screenshot
+
+    shot = screenshot(rrd, args.screenshot, size=size, time=args.time)
+    results["screenshot"] = {"path": shot.path, "width": shot.width,
+                             "height": shot.height}
+    if not args.json:
+        print(f"replay: screenshot {shot.path} ({shot.width}x{shot.height}, "
+              f"{shot.seconds:.1f} s)", flush=True)
 
 def _summary_dict(s: Any) -> dict:
     """``--summary --json``: entities (path, rows, timelines), time ranges, completeness."""

@@ -217,23 +217,9 @@ def simulate(route: Any, runs: int, *, seed: Any = 0, attacker: Attacker | None 
     """
     t0 = time.perf_counter()
     _check_accounting(accounting)
-    if isinstance(runs, bool) or not isinstance(runs, (int, np.integer)) or runs < 1:
-        raise GameError(f"runs: must be a positive integer, got {runs!r}")
-    R = int(runs)
-    try:
-        ss_def, ss_att = (seed.spawn(2) if isinstance(seed, (np.random.SeedSequence,
-                                                             np.random.Generator))
-                          else np.random.SeedSequence(seed).spawn(2))
-    except (TypeError, ValueError) as exc:
-        raise GameError(f"seed: must be a non-negative integer, SeedSequence, Generator or "
-                        f"None, got {seed!r} ({exc})") from None
+    R, ss_def, ss_att = _runs_and_seeds(runs, seed)
     rng_def = _generator(ss_def)
-    if attack_edge is not None:
-        if attacker is not None:
-            raise GameError("attacker: give either attacker or attack_edge, not both")
-        attacker = fixed_attacker(route, attack_edge, attack_policy, seed=ss_att)
-    elif attacker is None:
-        attacker = equilibrium_attacker(route, seed=ss_att)
+    attacker = _the_attacker(route, attacker, attack_edge, attack_policy, ss_att)
     rm, meta = route.roadmap, route.meta
 
     probs = np.clip(np.asarray(meta.path_probabilities, dtype=float), 0.0, None)
@@ -257,30 +243,69 @@ def simulate(route: Any, runs: int, *, seed: Any = 0, attacker: Attacker | None 
         key = (int(rm.cost_index[e]), int(rm.stages[e]))
         if key not in games:
             games[key] = route.edge_game(e)
-        game = games[key]
-        S = stage_matrices(rm.stage_costs[key[0]], key[1])
-        w_e, m_e = float(route.costs.attacked[e]), float(route.costs.nominal[e])
-        j_att = expected_edge_cost(game, S, attack_policy=attacker.policy)
-        j_free = (m_e if accounting == "paper"
-                  else expected_edge_cost(game, S, attacked=False, accounting="field"))
-        predicted += usage.get(e, 0.0) * (hit[e] * j_att + (1.0 - hit[e]) * j_free)
         flown = np.flatnonzero(on_path[e][path_index]) if e in on_path else np.zeros(0, int)
-        under = attacker.sets_containing(e)[attack_index[flown]]
-        att_runs, free_runs = flown[under], flown[~under]
-        c_att = _play_attacked(game, S, rng_def, attacker, att_runs.size)
-        costs[att_runs] += c_att
-        if accounting == "paper":
-            costs[free_runs] += m_e
-        else:
-            costs[free_runs] += _play_field(game, S, rng_def, free_runs.size)
-        u, v = rm.edge_nodes(e)
-        stats.append(EdgeStats(edge=e, from_=u, to=v, flown_runs=int(flown.size),
-                               attacked_runs=int(att_runs.size),
-                               mean_attacked_cost=float(c_att.mean()) if c_att.size else math.nan,
-                               stderr=_stderr(c_att), attacked_cost=w_e, nominal_cost=m_e,
-                               predicted_attacked_cost=float(j_att)))
+        expected, edge_stats = _play_edge(route, e, games[key], key, attacker, accounting, hit[e],
+                                          flown, attack_index, rng_def, costs)
+        predicted += usage.get(e, 0.0) * expected
+        stats.append(edge_stats)
     return SimulationResult(runs=R, mean_cost=float(costs.mean()), stderr=_stderr(costs),
                             expected_cost=float(route.value), predicted_cost=float(predicted),
                             costs=costs, path_index=path_index, attack_index=attack_index,
                             edges=stats, accounting=accounting, attacker=attacker.name,
                             seconds=time.perf_counter() - t0)
+
+
+def _runs_and_seeds(runs: Any, seed: Any) -> tuple[int, Any, Any]:
+    """The checked number of runs, and the defender's and attacker's seeds (``spawn(2)``)."""
+    if isinstance(runs, bool) or not isinstance(runs, (int, np.integer)) or runs < 1:
+        raise GameError(f"runs: must be a positive integer, got {runs!r}")
+    try:
+        ss_def, ss_att = (seed.spawn(2) if isinstance(seed, (np.random.SeedSequence,
+                                                             np.random.Generator))
+                          else np.random.SeedSequence(seed).spawn(2))
+    except (TypeError, ValueError) as exc:
+        raise GameError(f"seed: must be a non-negative integer, SeedSequence, Generator or "
+                        f"None, got {seed!r} ({exc})") from None
+    return int(runs), ss_def, ss_att
+
+
+def _the_attacker(route: Any, attacker: Attacker | None, attack_edge: tuple | None,
+                  attack_policy: str, ss_att: Any) -> Attacker:
+    """The given attacker, a fixed one on ``attack_edge``, or (default) the equilibrium one."""
+    if attack_edge is not None:
+        if attacker is not None:
+            raise GameError("attacker: give either attacker or attack_edge, not both")
+        attacker = fixed_attacker(route, attack_edge, attack_policy, seed=ss_att)
+    elif attacker is None:
+        attacker = equilibrium_attacker(route, seed=ss_att)
+    return attacker
+
+
+def _play_edge(route: Any, e: int, game: Any, key: tuple[int, int], attacker: Attacker,
+               accounting: str, hit_e: float, flown: np.ndarray, attack_index: np.ndarray,
+               rng_def: np.random.Generator, costs: np.ndarray) -> tuple[float, EdgeStats]:
+    """Play edge ``e`` in the runs that fly it (adding to ``costs``).
+
+    Returns its expected cost when flown (attacked with probability ``hit_e``) and its stats.
+    """
+    rm = route.roadmap
+    S = stage_matrices(rm.stage_costs[key[0]], key[1])
+    w_e, m_e = float(route.costs.attacked[e]), float(route.costs.nominal[e])
+    j_att = expected_edge_cost(game, S, attack_policy=attacker.policy)
+    j_free = (m_e if accounting == "paper"
+              else expected_edge_cost(game, S, attacked=False, accounting="field"))
+    expected = hit_e * j_att + (1.0 - hit_e) * j_free
+    under = attacker.sets_containing(e)[attack_index[flown]]
+    att_runs, free_runs = flown[under], flown[~under]
+    c_att = _play_attacked(game, S, rng_def, attacker, att_runs.size)
+    costs[att_runs] += c_att
+    if accounting == "paper":
+        costs[free_runs] += m_e
+    else:
+        costs[free_runs] += _play_field(game, S, rng_def, free_runs.size)
+    u, v = rm.edge_nodes(e)
+    return expected, EdgeStats(edge=e, from_=u, to=v, flown_runs=int(flown.size),
+                               attacked_runs=int(att_runs.size),
+                               mean_attacked_cost=float(c_att.mean()) if c_att.size else math.nan,
+                               stderr=_stderr(c_att), attacked_cost=w_e, nominal_cost=m_e,
+                               predicted_attacked_cost=float(j_att))

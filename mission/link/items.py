@@ -33,6 +33,10 @@ from typing import Any, Sequence
 
 from planner.errors import MissionError, RoadmapError, TransferError
 
+from mission.link.actuator import (AUTOPILOT_ARDUPILOT, AUTOPILOT_PX4, DO_SET_ACTUATOR,  # noqa: F401
+                                   DO_SET_RELAY, DO_SET_SERVO, Actuator, default_actuator,
+                                   parse_actuator)
+
 __all__ = [
     "MissionItem", "StageRef", "Actuator", "Mission", "build_mission", "check_capacity",
     "default_actuator", "END_ACTIONS", "FRAME_GLOBAL", "FRAME_GLOBAL_INT", "FRAME_MISSION", "FRAME_RELATIVE_ALT_INT",
@@ -54,11 +58,6 @@ NAV_RTL = 20
 NAV_LAND = 21
 NAV_TAKEOFF = 22
 NAV_LAST = 95
-DO_SET_RELAY = 181
-DO_SET_SERVO = 183
-DO_SET_ACTUATOR = 187
-AUTOPILOT_ARDUPILOT = 3
-AUTOPILOT_PX4 = 12
 
 END_ACTIONS = {"land": NAV_LAND, "rtl": NAV_RTL, "loiter": NAV_LOITER_UNLIM}
 NAN = float("nan")
@@ -115,89 +114,6 @@ class StageRef:
     path_index: int
 
 
-_ACTUATOR_KINDS = ("relay", "servo", "actuator")
-
-
-@dataclass(frozen=True)
-class Actuator:
-    """The countermeasure switch and how to drive it.
-
-    ``relay``: ``MAV_CMD_DO_SET_RELAY`` (param1 = relay instance, 0 = RELAY1 on ArduPilot;
-    param2 = 1/0). ``servo``: ``MAV_CMD_DO_SET_SERVO`` (param1 = output channel, param2 = PWM,
-    e.g. 1900 on / 1100 off). ``actuator``: ``MAV_CMD_DO_SET_ACTUATOR`` (187; ``param{index}`` =
-    value in -1..1, the other actuator params NaN = unchanged, param7 = 0 = actuator set 1; PX4).
-    """
-
-    kind: str
-    index: int
-    on: float
-    off: float
-
-    def __post_init__(self) -> None:
-        if self.kind not in _ACTUATOR_KINDS:
-            raise MissionError(f"actuator kind must be one of {', '.join(_ACTUATOR_KINDS)}, got {self.kind!r}")
-        if int(self.index) != self.index or self.index < 0:
-            raise MissionError(f"actuator index must be a non-negative integer, got {self.index!r}")
-        if self.kind == "actuator":
-            if not 1 <= self.index <= 6:
-                raise MissionError(f"DO_SET_ACTUATOR index must be 1..6, got {self.index}")
-            for name, v in (("on", self.on), ("off", self.off)):
-                if not -1.0 <= v <= 1.0:
-                    raise MissionError(f"DO_SET_ACTUATOR {name} value must be in -1..1, got {v}")
-        if self.kind == "servo" and self.index < 1:
-            raise MissionError(f"servo channel must be >= 1, got {self.index}")
-
-    def command(self, on: bool) -> tuple[int, tuple[float, float, float, float, float, float, float]]:
-        """The ``(MAV_CMD id, (param1..param7))`` that switches the countermeasure on or off."""
-        value = float(self.on if on else self.off)
-        if self.kind == "relay":
-            return DO_SET_RELAY, (float(self.index), value, 0.0, 0.0, 0.0, 0.0, 0.0)
-        if self.kind == "servo":
-            return DO_SET_SERVO, (float(self.index), value, 0.0, 0.0, 0.0, 0.0, 0.0)
-        params = [NAN] * 6 + [0.0]
-        params[self.index - 1] = value
-        return DO_SET_ACTUATOR, tuple(params)  # type: ignore[return-value]
-
-    def is_on(self, value: float) -> bool:
-        """Whether an actuator reading ``value`` counts as "on" (closer to ``on`` than to ``off``)."""
-        return abs(value - self.on) < abs(value - self.off)
-
-
-def parse_actuator(text: str | Actuator | None) -> Actuator | None:
-    """``relay:N`` | ``servo:CH:ON_PWM:OFF_PWM`` | ``actuator:N`` -> :class:`Actuator`.
-
-    Raises
-    ------
-    MissionError
-        Not one of these forms.
-    """
-    if text is None or isinstance(text, Actuator):
-        return text
-    parts = str(text).strip().split(":")
-    try:
-        if parts[0] == "relay" and len(parts) == 2:
-            return Actuator("relay", int(parts[1]), 1.0, 0.0)
-        if parts[0] == "servo" and len(parts) in (2, 4):
-            on, off = (float(parts[2]), float(parts[3])) if len(parts) == 4 else (1900.0, 1100.0)
-            return Actuator("servo", int(parts[1]), on, off)
-        if parts[0] == "actuator" and len(parts) == 2:
-            return Actuator("actuator", int(parts[1]), 1.0, -1.0)
-    except ValueError:
-        pass
-    raise MissionError(f"--actuator {text!r}: use relay:N, servo:CH:ON_PWM:OFF_PWM or actuator:N")
-
-
-def default_actuator(autopilot: int) -> Actuator:
-    """The default countermeasure: PX4 (12) -> actuator 1 (+1 on, -1 off); otherwise relay 0.
-
-    ArduPilot (3) relay 0 is RELAY1 (needs ``RELAY1_FUNCTION=1`` and a pin); PX4 answers relay and
-    servo commands UNSUPPORTED but accepts ``DO_SET_ACTUATOR`` (see the field notes).
-    """
-    if int(autopilot) == AUTOPILOT_PX4:
-        return Actuator("actuator", 1, 1.0, -1.0)
-    return Actuator("relay", 0, 1.0, 0.0)
-
-
 @dataclass(frozen=True)
 class Mission:
     """A mission built from a path, and where each stage of the path sits in it.
@@ -249,6 +165,38 @@ def _deg7(v: float) -> int:
     return int(round(float(v) * 1e7))
 
 
+def _path_edges(roadmap: Any, nodes: list[int]) -> tuple[list[int], list[bool]]:
+    """The roadmap edges a walk of node indices takes, and whether each is flown head -> tail."""
+    if len(nodes) < 2:
+        raise MissionError(f"path needs at least two nodes (start and goal), got {len(nodes)}")
+    n_nodes = len(roadmap.node_ids)
+    for i, v in enumerate(nodes):
+        if not 0 <= v < n_nodes:
+            raise MissionError(f"path[{i}]: node index {v} out of range (roadmap has {n_nodes} nodes)")
+    ids = roadmap.node_ids
+    edges: list[int] = []
+    rev: list[bool] = []
+    for i, (u, v) in enumerate(zip(nodes[:-1], nodes[1:])):
+        try:
+            e = int(roadmap.edge_index(ids[u], ids[v]))
+        except (RoadmapError, KeyError, ValueError, IndexError) as exc:
+            raise MissionError(f"path[{i}]->path[{i + 1}]: no edge from node {ids[u]!r} to {ids[v]!r}") from exc
+        edges.append(e)
+        rev.append(int(roadmap.tail[e]) != u)
+    return edges, rev
+
+
+def _checked_bake(roadmap: Any, edges: list[int], bake: Sequence[Sequence[bool]]) -> list[list]:
+    """``bake`` as lists, refused unless it has one entry of K_e decisions per path edge."""
+    bake = [list(b) for b in bake]
+    if len(bake) != len(edges):
+        raise MissionError(f"bake has {len(bake)} entries, the path has {len(edges)} edges")
+    for p, (e, b) in enumerate(zip(edges, bake)):
+        if len(b) != int(roadmap.stages[e]):
+            raise MissionError(f"bake[{p}] (edge {e}) has {len(b)} stages, the edge has {int(roadmap.stages[e])}")
+    return bake
+
+
 def build_mission(roadmap: Any, path: Any, *, end: str = "land", actuator: Actuator | None = None,
                   bake: Sequence[Sequence[bool]] | None = None, home_item: bool = True,
                   altitude: float | None = None, autopilot: int = AUTOPILOT_ARDUPILOT) -> Mission:
@@ -292,31 +240,11 @@ def build_mission(roadmap: Any, path: Any, *, end: str = "land", actuator: Actua
     if end not in END_ACTIONS:
         raise MissionError(f"end action must be one of {', '.join(END_ACTIONS)}, got {end!r}")
     nodes = _path_nodes(path)
-    if len(nodes) < 2:
-        raise MissionError(f"path needs at least two nodes (start and goal), got {len(nodes)}")
-    n_nodes = len(roadmap.node_ids)
-    for i, v in enumerate(nodes):
-        if not 0 <= v < n_nodes:
-            raise MissionError(f"path[{i}]: node index {v} out of range (roadmap has {n_nodes} nodes)")
-    ids = roadmap.node_ids
-    edges: list[int] = []
-    rev: list[bool] = []
-    for i, (u, v) in enumerate(zip(nodes[:-1], nodes[1:])):
-        try:
-            e = int(roadmap.edge_index(ids[u], ids[v]))
-        except (RoadmapError, KeyError, ValueError, IndexError) as exc:
-            raise MissionError(f"path[{i}]->path[{i + 1}]: no edge from node {ids[u]!r} to {ids[v]!r}") from exc
-        edges.append(e)
-        rev.append(int(roadmap.tail[e]) != u)
+    edges, rev = _path_edges(roadmap, nodes)
     if actuator is None:
         actuator = default_actuator(autopilot)
     if bake is not None:
-        bake = [list(b) for b in bake]
-        if len(bake) != len(edges):
-            raise MissionError(f"bake has {len(bake)} entries, the path has {len(edges)} edges")
-        for p, (e, b) in enumerate(zip(edges, bake)):
-            if len(b) != int(roadmap.stages[e]):
-                raise MissionError(f"bake[{p}] (edge {e}) has {len(b)} stages, the edge has {int(roadmap.stages[e])}")
+        bake = _checked_bake(roadmap, edges, bake)
 
     origin_alt = float(roadmap.origin[2])
     start, goal = nodes[0], nodes[-1]
