@@ -72,8 +72,9 @@ def house() -> dict[str, set[str]]:
     return graph
 
 
-def test_rooms_import_downwards_only_and_there_is_no_cycle():
-    graph, bad = house(), []
+def violations(graph: dict[str, set[str]]) -> tuple[list[str], dict[str, set[str]]]:
+    """Upward imports (and replay reading more than REPLAY_READS), and the room graph."""
+    bad: list[str] = []
     edges: dict[str, set[str]] = {}
     for mod, deps in graph.items():
         src = room_of(mod)
@@ -90,29 +91,51 @@ def test_rooms_import_downwards_only_and_there_is_no_cycle():
                 bad.append(f"{mod} imports {dep} ({src} -> {dst})")
             if src == "replay" and dep not in REPLAY_READS and dst != "planner":
                 bad.append(f"{mod} imports {dep}: replay reads only {sorted(REPLAY_READS)}")
-    assert not bad, "\n".join(sorted(bad))
-    # and the room graph itself is acyclic (a topological order exists)
-    order, seen = [], set()
+    return bad, edges
 
-    def visit(room, stack):
-        assert room not in stack, f"import cycle between rooms: {' -> '.join(stack + [room])}"
-        if room in seen:
-            return
+
+def cycle(edges: dict[str, set[str]]) -> list[str] | None:
+    """A cycle in the room graph (as a list of rooms), or None."""
+    done: set[str] = set()
+
+    def visit(room: str, stack: list[str]) -> list[str] | None:
+        if room in stack:
+            return stack[stack.index(room):] + [room]
+        if room in done:
+            return None
         for dst in sorted(edges.get(room, ())):
-            visit(dst, stack + [room])
-        seen.add(room)
-        order.append(room)
+            found = visit(dst, stack + [room])
+            if found:
+                return found
+        done.add(room)
+        return None
 
-    for room in ALLOWED:
-        visit(room, [])
-    assert order.index("planner") < order.index("mission.link") < order.index("mission.cli")
+    for room in sorted(edges):
+        found = visit(room, [])
+        if found:
+            return found
+    return None
 
 
-def test_the_walker_sees_a_cycle():
-    """The check can fail: a flight module importing replay is caught."""
-    mod = "mission.flight.fly"
-    assert room_of(mod) == "mission.flight" and "replay" not in ALLOWED["mission.flight"]
-    assert "mission.link" in ALLOWED["mission.flight"] and "mission.flight" not in ALLOWED["mission.link"]
+def test_rooms_import_downwards_only_and_there_is_no_cycle():
+    bad, edges = violations(house())
+    assert not bad, "\n".join(sorted(bad))
+    assert cycle(edges) is None
+    assert "mission.link" in edges.get("mission.flight", set())   # the walker sees real imports
+
+
+def test_the_walker_catches_an_upward_import_and_a_cycle():
+    graph = house()
+    graph["mission.flight.fly"] = graph["mission.flight.fly"] | {"replay.flight"}
+    graph["mission.link.items"] = graph["mission.link.items"] | {"mission.flight.records"}
+    graph["replay.tlog"] = graph["replay.tlog"] | {"mission.flight.scheduler"}
+    bad, edges = violations(graph)
+    text = "\n".join(bad)
+    assert "mission.flight.fly imports replay.flight (mission.flight -> replay)" in text
+    assert "mission.link.items imports mission.flight.records (mission.link -> mission.flight)" in text
+    assert "replay.tlog imports mission.flight.scheduler: replay reads only" in text
+    found = cycle(edges)
+    assert found is not None and found[0] == found[-1]
 
 
 def test_plan_imports_no_vehicle_batch_or_rerun():
