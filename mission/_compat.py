@@ -9,9 +9,8 @@ recorder, as its ``fly(rrd=...)`` did.
 from __future__ import annotations
 
 import importlib
-import importlib.abc
-import importlib.util
 import sys
+from importlib.machinery import ModuleSpec
 import warnings
 
 #: old module -> new module (the rooms: link, vehicle, flight, batch, cli)
@@ -42,12 +41,15 @@ OLD_PATHS = {
 }
 
 
-class _Alias(importlib.abc.MetaPathFinder, importlib.abc.Loader):
+class _Alias:
+    """Meta-path finder and loader of the old names (duck-typed: importing ``importlib.abc``
+    would add ~15 ms to every command's start-up)."""
+
     def find_spec(self, fullname, path=None, target=None):
         head, _, tail = fullname.partition(".")
         if head != "mission" or tail not in OLD_PATHS:
             return None
-        return importlib.util.spec_from_loader(fullname, self)
+        return ModuleSpec(fullname, self)
 
     def create_module(self, spec):
         new = "mission." + OLD_PATHS[spec.name.partition(".")[2]]

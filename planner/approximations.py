@@ -41,8 +41,8 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.optimize import brentq
 
+from ._lazy import optimize
 from .edge_game import edge_game_values
 from .errors import GameError
 
@@ -141,7 +141,7 @@ def prop1_value(r1: float, r2: float, stages: float, k: float = 0.0, *,
 
     if form == "corrected":
         # G(1) = 0 and G'(V) = (V - c)/(r2 V - c) > 1 for V >= 1, so the root lies in [1, 1 + T]
-        return brentq(lambda V: G(V) - T, 1.0, 1.0 + T, xtol=1e-14,
+        return optimize.brentq(lambda V: G(V) - T, 1.0, 1.0 + T, xtol=1e-14,
                       rtol=4 * np.finfo(float).eps)
     return _paper_root(lambda V: -G(V) - T, c, pole)
 
@@ -162,7 +162,7 @@ def _paper_root(f, c: float, pole: float) -> float:
     """
     xtol = 1e-14
     if f(c) >= 0.0:
-        return brentq(f, c, 1.0, xtol=xtol)
+        return optimize.brentq(f, c, 1.0, xtol=xtol)
     lo = pole - 1.0
     while f(lo) < 0.0:
         lo = pole - 2.0 * (pole - lo)
@@ -173,7 +173,7 @@ def _paper_root(f, c: float, pole: float) -> float:
         if hi == pole:
             return pole  # the root is within float resolution of the pole
         if f(hi) < 0.0:
-            return brentq(f, lo, hi, xtol=xtol)
+            return optimize.brentq(f, lo, hi, xtol=xtol)
 
 
 def prop2_value(r1: float, r2: float, stages: float, k: float = 0.0) -> float:

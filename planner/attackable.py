@@ -21,9 +21,8 @@ J. Hopcroft, R. Tarjan, "Efficient algorithms for graph manipulation", CACM 16(6
 from __future__ import annotations
 
 import numpy as np
-import scipy.sparse as sp
-from scipy.sparse.csgraph import breadth_first_order, connected_components
 
+from ._lazy import csgraph, sparse as sp
 from .costgraph import CostGraph
 from .errors import MetaGameError
 
@@ -63,7 +62,7 @@ def attackable_edges(graph: CostGraph) -> np.ndarray:
 
 def _bfs_mask(n: int, tail: np.ndarray, head: np.ndarray, start: int) -> np.ndarray:
     m = sp.csr_array((np.ones(tail.size), (tail, head)), shape=(n, n))
-    order = breadth_first_order(m, start, directed=True, return_predecessors=False)
+    order = csgraph.breadth_first_order(m, start, directed=True, return_predecessors=False)
     mask = np.zeros(n, dtype=bool)
     mask[order] = True
     return mask
@@ -82,7 +81,7 @@ def _directed(g: CostGraph) -> np.ndarray:
     if idx.size == 0:
         return rel
     m = sp.csr_array((np.ones(idx.size), (tail[idx], head[idx])), shape=(n, n))
-    _, lab = connected_components(m, directed=True, connection="strong")
+    _, lab = csgraph.connected_components(m, directed=True, connection="strong")
     inner = idx[lab[tail[idx]] == lab[head[idx]]]
     if inner.size:
         raise MetaGameError(
@@ -164,7 +163,7 @@ def _blocks_on_path(g: CostGraph, block: np.ndarray, nblocks: int) -> np.ndarray
     rows = np.concatenate([g.tail[eidx], g.head[eidx], b, b])
     cols = np.concatenate([b, b, g.tail[eidx], g.head[eidx]])
     tree = sp.csr_array((np.ones(rows.size), (rows, cols)), shape=(n + nblocks, n + nblocks))
-    _, pred = breadth_first_order(tree, s, directed=True, return_predecessors=True)
+    _, pred = csgraph.breadth_first_order(tree, s, directed=True, return_predecessors=True)
     on_path = np.zeros(nblocks, dtype=bool)
     x = t
     while x != s:

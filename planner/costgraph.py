@@ -22,9 +22,8 @@ from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
-import scipy.sparse as sp
-from scipy.sparse.csgraph import breadth_first_order, dijkstra
 
+from ._lazy import csgraph, sparse as sp
 from .errors import MetaGameError
 from .shortest_path import ArcIndex, ShortestPathOracle
 
@@ -200,7 +199,7 @@ class CostGraph:
             mask[list(seen)] = True
             return mask
         pat = self._pattern.T.tocsr() if backwards and self.directed else self._pattern
-        order = breadth_first_order(pat, root, directed=True, return_predecessors=False)
+        order = csgraph.breadth_first_order(pat, root, directed=True, return_predecessors=False)
         mask[order] = True
         return mask
 
@@ -247,9 +246,9 @@ class CostGraph:
     def floor_distances(self, limit: float = np.inf) -> tuple[np.ndarray, np.ndarray]:
         """``d(s, .)`` and ``d(., t)`` for the weights :attr:`floor_cost` (inf beyond ``limit``)."""
         mat = self.floor_oracle.mat
-        ds = dijkstra(mat, directed=True, indices=self.source, limit=limit)
+        ds = csgraph.dijkstra(mat, directed=True, indices=self.source, limit=limit)
         rev = mat if not self.directed else mat.T.tocsr()
-        dt = dijkstra(rev, directed=True, indices=self.target, limit=limit)
+        dt = csgraph.dijkstra(rev, directed=True, indices=self.target, limit=limit)
         return ds, dt
 
     def ellipse_arcs(self, bound: float, usable: np.ndarray | None = None) -> np.ndarray:

@@ -31,7 +31,10 @@ import numpy as np
 
 from .edge_eval import (_costs, _int, _options, _stopvals_varying, best_response_value,
                         expected_cost)
-from .errors import GameError
+from .errors import GameError, SolverLimitError
+
+#: largest edge-game table (values and both policies for every K <= max_stages, l <= L): 8 GB
+MAX_TABLE_CELLS = 1_000_000_000
 from .stage_game import _solve2, solve_lp, solve_on_support
 
 __all__ = [
@@ -281,6 +284,11 @@ def edge_game_table(stage_cost: Any, max_stages: int, *, detections: int = 1, st
         raise GameError(f"stage_cost: a table needs a constant m x n matrix, got shape {S.shape}")
     J = _int(max_stages, "max_stages", 1)
     L, cells, nom, mask = _options(S, detections, stop, stop_cells, nominal)
+    size = (J + 1) * (L + 1) * (1 + sum(S.shape))
+    if size > MAX_TABLE_CELLS:
+        raise SolverLimitError(f"edge-game table of {J} stages x {L} detections needs {size:.3g} "
+                               f"cells (at most {MAX_TABLE_CELLS:.0e}): fewer stages per edge "
+                               f"(a longer stage_length) or fewer detections")
     U, Y, Z = _backward(S, J, L, mask, _stopvals_constant(S, J, stop, nom))
     S = S.copy()
     S.flags.writeable = False

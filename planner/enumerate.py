@@ -23,8 +23,8 @@ import time
 from collections.abc import Sequence
 
 import numpy as np
-import scipy.sparse as sp
 
+from ._lazy import sparse as sp
 from .costgraph import CostGraph
 from .lp import solve_game_highs
 from .errors import MetaGameError, SolverLimitError

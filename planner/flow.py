@@ -38,9 +38,8 @@ from __future__ import annotations
 import time
 
 import numpy as np
-import scipy.sparse as sp
-from scipy.optimize import linprog
 
+from ._lazy import optimize, sparse as sp
 from .costgraph import CostGraph
 from .errors import MetaGameError, SolverLimitError
 from .meta_result import MetaGameResult, attacker_best_response, budget_semantics, \
@@ -177,7 +176,7 @@ def _solve_flow_lp(lp: dict, nA: int, nC: int, method: str, time_limit: float | 
     opts = dict(_HIGHS)
     if time_limit is not None:
         opts["time_limit"] = float(time_limit)
-    res = linprog(lp["c"], A_ub=lp["A_ub"], b_ub=lp["b_ub"], A_eq=lp["A_eq"], b_eq=lp["b_eq"],
+    res = optimize.linprog(lp["c"], A_ub=lp["A_ub"], b_ub=lp["b_ub"], A_eq=lp["A_eq"], b_eq=lp["b_eq"],
                   bounds=lp["bounds"], method=method, options=opts)
     if res.status == 1:
         raise SolverLimitError(f"flow LP ({nA} arcs, {nC} attack rows) stopped at its limit: "

@@ -13,7 +13,11 @@ All functions are vectorized over numpy arrays (pymap3d under the hood).
 from __future__ import annotations
 
 import numpy as np
-import pymap3d
+
+from ._lazy import LazyModule
+
+#: imported at the first conversion (~40 ms of start-up that a plan in ENU metres may not need)
+pymap3d = LazyModule("pymap3d")
 
 __all__ = ["geodetic_to_local", "local_to_geodetic", "radii_of_curvature"]
 

@@ -16,10 +16,18 @@ from .errors import MetaGameError
 
 __all__ = ["solve_game_highs"]
 
-try:  # highspy is a dependency; scipy's linprog is the fallback if it is missing
-    import highspy as _hs
-except ImportError:  # pragma: no cover - exercised only without highspy
-    _hs = None
+_HS: list = []  # [highspy module or None], filled at the first LP (its import costs ~15 ms)
+
+
+def _highspy():
+    """highspy (a dependency), or None if missing: scipy's linprog is then the fallback."""
+    if not _HS:
+        try:
+            import highspy
+        except ImportError:  # pragma: no cover - exercised only without highspy
+            highspy = None
+        _HS.append(highspy)
+    return _HS[0]
 
 _LOCAL = threading.local()  # one Highs object per thread: a Highs instance is not thread-safe
 _BANNER_LOCK = threading.Lock()
@@ -37,7 +45,7 @@ def _solver():
             saved, null = os.dup(1), os.open(os.devnull, os.O_WRONLY)
             try:
                 os.dup2(null, 1)
-                h = _hs.Highs()
+                h = _highspy().Highs()
             finally:
                 os.dup2(saved, 1)
                 os.close(saved)
@@ -73,6 +81,7 @@ def solve_game_highs(W: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     lo, hi = float(W.min()), float(W.max())
     scale = hi - lo if hi > lo else 1.0
     Ws = (W - lo) / scale
+    _hs = _highspy()
     if _hs is None:  # pragma: no cover
         from scipy.optimize import linprog
 

@@ -27,15 +27,16 @@ from pathlib import Path
 
 import numpy as np
 
+from . import jsonio
 from .errors import RoadmapError
 from .geo import local_to_geodetic
+from .roadmap_geo import Completed, fill_geodetic, fill_local
 from .roadmap_parse import DEFAULT_STAGE_COST, STAGE_TOLERANCE, parse_roadmap
-from .roadmap_schema import fmt, no_gc
+from .roadmap_schema import FAST_MIN_BYTES, fmt, no_gc
 
 __all__ = ["Roadmap", "load_roadmap", "roadmap_from_dict", "save_roadmap", "DEFAULT_STAGE_COST"]
 
-_ARRAYS = ("lat", "lon", "alt", "east", "north", "up", "tail", "head", "stages", "length",
-           "cost_index", "latlon_given")
+_ARRAYS = ("alt", "up", "tail", "head", "stages", "cost_index", "latlon_given")  # + Completed
 
 
 @dataclass(frozen=True, eq=False)
@@ -55,16 +56,16 @@ class Roadmap:
     altitude: float
     stage_length: float | None
     node_ids: tuple
-    lat: np.ndarray
-    lon: np.ndarray
+    lat: np.ndarray = Completed(fill_geodetic)
+    lon: np.ndarray = Completed(fill_geodetic)
     alt: np.ndarray
-    east: np.ndarray
-    north: np.ndarray
+    east: np.ndarray = Completed(fill_local)
+    north: np.ndarray = Completed(fill_local)
     up: np.ndarray
     tail: np.ndarray
     head: np.ndarray
     stages: np.ndarray
-    length: np.ndarray
+    length: np.ndarray = Completed(fill_local)
     cost_index: np.ndarray
     stage_costs: tuple[np.ndarray, ...]
     detections: int
@@ -75,6 +76,8 @@ class Roadmap:
     goal: int
     source_path: str | None = None
     latlon_given: np.ndarray | None = None
+    world: dict | None = None
+    """Area, no-fly zones, threats and rally points (see :mod:`planner.world.schema`), or None."""
 
     def __post_init__(self):
         for name in _ARRAYS:
@@ -240,6 +243,8 @@ class Roadmap:
         out.update(stage_cost=specs[top], detections=self.detections,
                    attack_budget=self.attack_budget, stop=self.stop, directed=self.directed,
                    start=ids[self.start], goal=ids[self.goal], nodes=nodes, edges=edges)
+        if self.world is not None:
+            out["world"] = self.world
         return out
 
     def _implied_stages(self) -> np.ndarray:
@@ -345,18 +350,32 @@ def load_roadmap(path) -> Roadmap:
         raise RoadmapError("is a directory, not a roadmap file", path=name) from None
     except OSError as err:
         raise RoadmapError(f"cannot read file: {err.strerror}", path=name) from None
+    return roadmap_from_dict(_parse_json(raw, name), path=name)
+
+
+def _parse_json(raw: bytes, name: str):
+    """The JSON value in ``raw``, or a one-line RoadmapError naming where it is broken."""
+    if len(raw) >= FAST_MIN_BYTES:        # big, well-formed files: typed records (fast path)
+        from .roadmap_fast import decode_roadmap
+
+        with no_gc():
+            data = decode_roadmap(raw)
+        if data is not None:
+            return data
     try:
         with no_gc():
-            data = json.loads(raw)
-    except json.JSONDecodeError as err:
+            return jsonio.loads(raw)
+    except jsonio.JSONDecodeError as err:
         raise RoadmapError(f"malformed JSON at line {err.lineno} column {err.colno}: {err.msg}",
                            path=name) from None
     except UnicodeDecodeError as err:
         raise RoadmapError(f"not UTF-8 text ({err.reason} at byte {err.start})",
                            path=name) from None
+    except ValueError as err:   # json.loads: an integer of more than 4300 digits
+        raise RoadmapError(f"malformed JSON: {str(err).split(':')[0]}",
+                           path=name) from None
     except RecursionError:
         raise RoadmapError("malformed JSON: nested too deeply", path=name) from None
-    return roadmap_from_dict(data, path=name)
 
 
 def save_roadmap(roadmap_or_dict, path, *, validate: bool = True) -> None:

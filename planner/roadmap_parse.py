@@ -11,9 +11,10 @@ import difflib
 import numpy as np
 
 from .errors import RoadmapError
-from .geo import geodetic_to_local, local_to_geodetic
-from .roadmap_schema import (EDGE_KEYS, MAX_STAGES, NODE_KEYS, ORIGIN_KEYS, STOP_MODES, TOP_KEYS,
-                             IdLookup, _type_name, check_keys, describe, fmt, freeze, id_column, int_column,
+from .geo import geodetic_to_local
+from .roadmap_schema import (EDGE_KEYS, MAX_INT, MAX_STAGES, NODE_KEYS, ORIGIN_KEYS, STOP_MODES, TOP_KEYS,
+                             IdLookup, RecordTable, _type_name, check_keys, column_values, describe, fmt, freeze,
+                             has_key, id_column, int_column,
                              integer, number, number_column, parse_stage_cost)
 
 __all__ = ["parse_roadmap", "DEFAULT_STAGE_COST", "STAGE_TOLERANCE"]
@@ -34,6 +35,10 @@ _REQUIRED = ("origin", "altitude", "start", "goal", "nodes", "edges")
 
 
 def _records(value, field: str, path: str | None, allowed, *, nonempty: bool):
+    if type(value) is RecordTable:          # the fast path: objects with known keys already
+        if nonempty and not len(value):
+            raise RoadmapError("must not be empty", path=path, field=field)
+        return value, value.keys
     if type(value) is not list:
         raise RoadmapError(f"must be an array of objects, got {_type_name(value)}", path=path,
                            field=field)
@@ -86,6 +91,7 @@ def _nodes(value, origin, altitude, path):
     nodes, keys = _records(value, "nodes", path, NODE_KEYS, nonempty=True)
     n = len(nodes)
     ids = id_column(nodes, "id", "nodes", path)
+    _check_int_ids(ids, path)
     index = IdLookup(ids)
     if len(index) < n:
         seen: dict = {}
@@ -127,8 +133,9 @@ def _nodes(value, origin, altitude, path):
         lat[ll], lon[ll] = cols["lat"][0][ll], cols["lon"][0][ll]
         _check_range(lat, -90, 90, lambda i: f"nodes[{i}].lat", path, ll)
         _check_range(lon, -180, 180, lambda i: f"nodes[{i}].lon", path, ll)
-        east[ll], north[ll] = geodetic_to_local(lat[ll], lon[ll], alt[ll], origin)
-        far = ll & (np.maximum(np.abs(east), np.abs(north)) > MAX_OFFSET)
+        if _may_be_far(lat[ll], lon[ll], origin):    # else the Roadmap converts at first read
+            _to_local(lat, lon, alt, east, north, ll, origin)
+        far = ll & (np.maximum(np.abs(east), np.abs(north)) > MAX_OFFSET)   # NaN: not far
         if far.any():
             i = int(np.flatnonzero(far)[0])
             raise RoadmapError(f"too far from the origin ({np.hypot(east[i], north[i]) / 1e3:.0f} "
@@ -136,9 +143,44 @@ def _nodes(value, origin, altitude, path):
                                f"each way)", path=path, field=f"nodes[{i}]")
     if en.any():
         east[en], north[en] = cols["east"][0][en], cols["north"][0][en]
-        lat[en], lon[en] = local_to_geodetic(east[en], north[en], alt[en], origin)
+        lat[en] = lon[en] = np.nan       # Roadmap converts them at the first read of lat/lon
     return tuple(ids), index, dict(lat=lat, lon=lon, alt=alt, east=east, north=north,
                                    up=alt.copy(), latlon_given=ll)
+
+
+def _to_local(lat, lon, alt, east, north, ll, origin) -> None:
+    """east/north of the nodes ``ll`` given in lat/lon, in place (pymap3d)."""
+    east[ll], north[ll] = geodetic_to_local(lat[ll], lon[ll], alt[ll], origin)
+
+
+def _may_be_far(lat, lon, origin) -> bool:
+    """Whether a node could lie more than MAX_OFFSET from the origin in either ENU axis: the
+    haversine distance bounds both (|east|, |north| <= the chord <= the arc, up to the
+    ellipsoid's 0.5 %), so only a node within 5 % of the limit needs the exact conversion."""
+    la0, lo0 = np.radians(origin[0]), np.radians(origin[1])
+    la, lo = np.radians(lat), np.radians(lon)
+    h = np.sin((la - la0) / 2) ** 2 + np.cos(la0) * np.cos(la) * np.sin((lo - lo0) / 2) ** 2
+    arc = 2 * 6371008.8 * np.arcsin(np.sqrt(np.clip(h, 0.0, 1.0)))
+    return bool((arc > 0.95 * MAX_OFFSET).any())
+
+
+def _check_int_ids(ids: list, path) -> None:
+    """Integer node ids must lie in [-MAX_INT, MAX_INT] (vectorized when every id is an int)."""
+    types = set(map(type, ids))
+    if int not in types:
+        return
+    ints = ids if types == {int} else [v for v in ids if type(v) is int]
+    try:
+        arr = np.array(ints, dtype=np.int64)
+    except OverflowError:
+        arr = None
+    if arr is not None and -MAX_INT <= arr.min() and arr.max() <= MAX_INT:
+        return
+    i = next((i for i, v in enumerate(ids) if type(v) is int and not -MAX_INT <= v <= MAX_INT),
+             None)
+    if i is not None:
+        raise RoadmapError(f"integer id {fmt(ids[i])} outside [-{MAX_INT}, {MAX_INT}]",
+                           path=path, field=f"nodes[{i}].id")
 
 
 def _node_ref(data, key, index, path):
@@ -158,15 +200,18 @@ def _edge_specs(edges, keys, top, path):
     canon = {(top.shape, top.tobytes()): 0}
     cost_index = np.zeros(len(edges), dtype=np.int64)
     if "stage_cost" in keys:
-        vals = [e.get("stage_cost") for e in edges]
+        vals = column_values(edges, "stage_cost")
         by_value: dict = {}
-        for i in [i for i, v in enumerate(vals) if v is not None or "stage_cost" in edges[i]]:
+        for i in [i for i, v in enumerate(vals) if v is not None or has_key(edges, i, "stage_cost")]:
             v = vals[i]
             field = f"edges[{i}].stage_cost"
             if v is None:
                 raise RoadmapError("must not be null (leave the key out instead)", path=path,
                                    field=field)
-            key = freeze(v)
+            try:
+                key = freeze(v)
+            except RecursionError:
+                raise RoadmapError("nested too deeply", path=path, field=field) from None
             j = by_value.get(key)
             if j is None:
                 arr = parse_stage_cost(v, field, path)
@@ -286,7 +331,7 @@ def parse_roadmap(data, path: str | None = None, *, default_name: str = "roadmap
     stage_length = None
     if "stage_length" in data:
         stage_length = number(data["stage_length"], "stage_length", path, positive=True)
-    detections = integer(data.get("detections", 1), "detections", path)
+    detections = integer(data.get("detections", 1), "detections", path, maximum=MAX_STAGES)
     attack_budget = integer(data.get("attack_budget", 1), "attack_budget", path)
     stop = data.get("stop", "zero")
     if stop not in STOP_MODES or type(stop) is not str:
@@ -300,12 +345,20 @@ def parse_roadmap(data, path: str | None = None, *, default_name: str = "roadmap
                            field="directed")
     top = parse_stage_cost(data.get("stage_cost", DEFAULT_STAGE_COST), "stage_cost", path)
     ids, index, geo = _nodes(data["nodes"], origin, altitude, path)
+    if stage_length is not None:          # edge lengths give stages: the metres are needed now
+        ll = geo["latlon_given"]
+        _to_local(geo["lat"], geo["lon"], geo["alt"], geo["east"], geo["north"], ll, origin)
     start = _node_ref(data, "start", index, path)
     goal = _node_ref(data, "goal", index, path)
     if start == goal:
         raise RoadmapError(f"same node as start ({fmt(ids[start])})", path=path, field="goal")
     fields = _edges(data["edges"], ids, index, geo, directed, top, stage_length, path)
+    world = None
+    if "world" in data:                    # lazily: plain roadmaps never import shapely
+        from .world.schema import parse_world
+
+        world = parse_world(data["world"], path, altitude=altitude)
     return dict(name=name, origin=origin, altitude=altitude, stage_length=stage_length,
                 node_ids=ids, **geo, **fields, detections=detections,
                 attack_budget=attack_budget, stop=stop, directed=directed, start=start,
-                goal=goal, source_path=path)
+                goal=goal, source_path=path, world=world)

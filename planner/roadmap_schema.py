@@ -20,25 +20,32 @@ import difflib
 import gc
 import itertools
 import math
+from operator import attrgetter
+import reprlib
 
 import numpy as np
 
 from .errors import RoadmapError
 
 __all__ = [
-    "TOP_KEYS", "NODE_KEYS", "EDGE_KEYS", "ORIGIN_KEYS", "MAX_STAGES", "STOP_MODES",
+    "RecordTable", "FAST_MIN_BYTES", "TOP_KEYS", "NODE_KEYS", "EDGE_KEYS", "ORIGIN_KEYS", "MAX_STAGES", "STOP_MODES",
     "check_keys", "fmt", "number", "integer", "number_column", "int_column", "id_column",
     "parse_stage_cost", "freeze", "no_gc", "IdLookup", "describe",
 ]
 
 TOP_KEYS = ("name", "origin", "altitude", "stage_length", "stage_cost", "detections",
-            "attack_budget", "stop", "directed", "start", "goal", "nodes", "edges")
+            "attack_budget", "stop", "directed", "start", "goal", "nodes", "edges", "world")
 NODE_KEYS = ("id", "lat", "lon", "east", "north", "alt")
 EDGE_KEYS = ("from", "to", "stages", "stage_cost")
 ORIGIN_KEYS = ("lat", "lon", "alt")
 STOP_MODES = ("zero", "mobility")
 MAX_STAGES = 1_000_000
 """Largest K_e accepted (a bigger one is almost surely a unit mistake in ``stage_length``)."""
+#: roadmap files this big take the typed fast path (:mod:`planner.roadmap_fast`)
+FAST_MIN_BYTES = 1 << 20
+MAX_INT = 2 ** 53 - 1
+"""Largest |integer| accepted where no tighter limit applies (attack_budget, integer node ids):
+the integers every JSON implementation reads exactly (I-JSON, RFC 7493 section 2.2)."""
 
 _NUM = (int, float)
 _NONE = type(None)
@@ -59,6 +66,39 @@ def no_gc():
     finally:
         if was:
             gc.enable()
+
+
+class RecordTable:
+    """Nodes or edges decoded as structs (:mod:`planner.roadmap_fast`): ``len``, truthiness and :meth:`column` by key."""
+
+    __slots__ = ("rows", "_names", "_unset", "_keys")
+
+    def __init__(self, rows: list, names: dict[str, str], unset: object):
+        self.rows = rows
+        self._names = names          # JSON key -> struct attribute
+        self._unset = unset          # the decoder's "key absent" value
+        self._keys: set | None = None
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+    def column(self, key: str) -> list:
+        """The values of ``key`` in record order, None where a record does not have it."""
+        vals = list(map(attrgetter(self._names[key]), self.rows))
+        unset = self._unset
+        if unset in vals:
+            vals = [None if v is unset else v for v in vals]
+        return vals
+
+    @property
+    def keys(self) -> set:
+        """The JSON keys that some record has."""
+        if self._keys is None:
+            unset = self._unset
+            n = len(self.rows)
+            self._keys = {k for k, a in self._names.items()
+                          if list(map(attrgetter(a), self.rows)).count(unset) < n}
+        return self._keys
 
 
 class IdLookup:
@@ -110,8 +150,14 @@ def fmt(value, limit: int = 40) -> str:
         return "true" if value else "false"
     if isinstance(value, float) and not math.isfinite(value):
         return "NaN" if value != value else ("Infinity" if value > 0 else "-Infinity")
-    r = repr(value)
+    r = _REPR.repr(value) if type(value) in (list, dict) else repr(value)
     return r if len(r) <= limit else r[: limit - 3] + "..."
+
+
+_REPR = reprlib.Repr()
+"""Bounded repr of arrays and objects (a huge or deeply nested value costs nothing to show)."""
+_REPR.maxlevel, _REPR.maxlist, _REPR.maxdict = 4, 8, 4
+_REPR.maxstring = _REPR.maxlong = _REPR.maxother = 64
 
 
 def _type_name(value) -> str:
@@ -130,7 +176,8 @@ def check_keys(obj: dict, allowed, field: str | None, path: str | None) -> None:
     """Raise RoadmapError naming the first key of ``obj`` not in ``allowed`` (with a suggestion)."""
     for key in obj:
         if key not in allowed:
-            where = f"{field}.{key}" if field else str(key)
+            name = str(key) if str(key).isprintable() else repr(key)
+            where = f"{field}.{name}" if field else name
             hint = difflib.get_close_matches(str(key), allowed, n=1, cutoff=0.6)
             tip = f" (did you mean {hint[0]!r}?)" if hint else f"; allowed: {', '.join(allowed)}"
             raise RoadmapError(f"unknown key{tip}", path=path, field=where)
@@ -152,21 +199,37 @@ def number(value, field: str, path: str | None, *, positive: bool = False) -> fl
     return x
 
 
-def integer(value, field: str, path: str | None, *, minimum: int = 1) -> int:
-    """A JSON integer >= ``minimum`` (booleans and floats are refused)."""
+def integer(value, field: str, path: str | None, *, minimum: int = 1,
+            maximum: int = MAX_INT) -> int:
+    """A JSON integer in [``minimum``, ``maximum``] (booleans and floats are refused)."""
     if type(value) is not int:
         raise RoadmapError(f"must be a positive integer, got {describe(value)}",
                            path=path, field=field)
     if value < minimum:
         raise RoadmapError(f"must be {'a positive integer' if minimum == 1 else f'>= {minimum}'}"
-                           f", got {value}", path=path, field=field)
+                           f", got {fmt(value)}", path=path, field=field)
+    if value > maximum:
+        raise RoadmapError(f"{fmt(value)} exceeds the limit {maximum}", path=path, field=field)
     return value
+
+
+def column_values(records, key: str) -> list:
+    """``records[i].get(key)`` for every record: a list of dicts, or the typed records of the
+    fast path (:class:`planner.roadmap_fast.RecordTable`, read by attribute)."""
+    if type(records) is list:
+        return [r.get(key) for r in records]
+    return records.column(key)
+
+
+def has_key(records, i: int, key: str) -> bool:
+    """Whether record ``i`` has ``key`` (typed records hold no explicit nulls: absent = None)."""
+    return key in records[i] if type(records) is list else False
 
 
 def _present(records: list, key: str, vals: list, table: str, path: str | None) -> np.ndarray:
     """Mask of records that have ``key``; an explicit JSON null is an error."""
     for i, v in enumerate(vals):
-        if v is None and key in records[i]:
+        if v is None and has_key(records, i, key):
             raise RoadmapError("must not be null (leave the key out instead)", path=path,
                                field=f"{table}[{i}].{key}")
     return np.fromiter((v is not None for v in vals), dtype=bool, count=len(vals))
@@ -179,7 +242,7 @@ def number_column(records: list, key: str, table: str, path: str | None):
     has the key), present a bool mask (``None`` when every record has it). Raises RoadmapError
     for a non-number or non-finite value, naming ``table[i].key``.
     """
-    vals = [r.get(key) for r in records]
+    vals = column_values(records, key)
     types = set(map(type, vals))
     present = None
     if not types <= {int, float}:
@@ -191,9 +254,12 @@ def number_column(records: list, key: str, table: str, path: str | None):
             return None, present
     try:
         arr = np.array(vals, dtype=float)
-    except OverflowError:
-        i = next(i for i, v in enumerate(vals) if type(v) is int and abs(v) > 1e308)
-        number(vals[i], f"{table}[{i}].{key}", path)
+    except (OverflowError, ValueError, TypeError):  # an int beyond float range: name the record
+        for i, v in enumerate(vals):
+            if v is not None:
+                number(v, f"{table}[{i}].{key}", path)
+        raise RoadmapError("not a column of numbers", path=path, field=f"{table}[*].{key}") \
+            from None
     bad = ~np.isfinite(arr)
     if present is not None:
         bad &= present
@@ -209,7 +275,7 @@ def int_column(records: list, key: str, table: str, path: str | None, *, maximum
     Returns ``(values, present)``: int64 with 0 where absent (``None`` when no record has the
     key), and the presence mask (``None`` when every record has it).
     """
-    vals = [r.get(key) for r in records]
+    vals = column_values(records, key)
     types = set(map(type, vals))
     present = None
     if not types <= {int}:
@@ -222,27 +288,27 @@ def int_column(records: list, key: str, table: str, path: str | None, *, maximum
         vals = [0 if v is None else v for v in vals]
     try:
         arr = np.array(vals, dtype=np.int64)
-    except OverflowError:
+    except (OverflowError, ValueError):  # beyond int64: the first value outside the limits
         arr = None
-        i = next(i for i, v in enumerate(vals) if v > maximum)
+        i = next((i for i, v in enumerate(vals)
+                  if (present is None or present[i]) and not 1 <= v <= maximum), 0)
     else:
         bad = (arr < 1) | (arr > maximum)
         if present is not None:
             bad &= present
         i = int(np.flatnonzero(bad)[0]) if bad.any() else None
     if i is not None:
-        integer(vals[i], f"{table}[{i}].{key}", path)
-        raise RoadmapError(f"{vals[i]} exceeds the limit {maximum}", path=path,
-                           field=f"{table}[{i}].{key}")
+        integer(vals[i], f"{table}[{i}].{key}", path, maximum=maximum)
+        raise RoadmapError("not a column of integers", path=path, field=f"{table}[{i}].{key}")
     return arr, present
 
 
 def id_column(records: list, key: str, table: str, path: str | None) -> list:
     """Node-id column: every record must have ``key`` and it must be a string or an integer."""
-    vals = [r.get(key) for r in records]
+    vals = column_values(records, key)
     if not set(map(type, vals)) <= {str, int}:
         i = next(i for i, v in enumerate(vals) if type(v) not in (str, int))
-        if vals[i] is None and key not in records[i]:
+        if vals[i] is None and not has_key(records, i, key):
             raise RoadmapError("missing", path=path, field=f"{table}[{i}].{key}")
         raise RoadmapError(f"must be a node id (string or integer), got "
                            f"{describe(vals[i])}", path=path, field=f"{table}[{i}].{key}")

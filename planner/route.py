@@ -139,14 +139,16 @@ class SecureRoute:
     def to_dict(self, sample: SampledPath | None = None) -> dict[str, Any]:
         rm = self.roadmap
         ids = rm.node_ids
-        used = np.asarray(self.meta.edge_usage, dtype=float)
-        hit = np.asarray(self.meta.attack_marginals, dtype=float)
-        edges = [{"from": _plain(ids[int(rm.tail[e])]), "to": _plain(ids[int(rm.head[e])]),
-                  "stages": int(rm.stages[e]),
-                  "attacked_cost": float(self.costs.attacked[e]),
-                  "nominal_cost": float(self.costs.nominal[e]),
-                  "use_probability": float(used[e]), "attack_probability": float(hit[e])}
-                 for e in range(rm.n_edges)]
+        plain = [_plain(n) for n in ids]
+        # whole columns through tolist(): one pass in C instead of five numpy reads per edge
+        cols = zip([plain[i] for i in rm.tail.tolist()], [plain[i] for i in rm.head.tolist()],
+                   rm.stages.tolist(), np.asarray(self.costs.attacked, dtype=float).tolist(),
+                   np.asarray(self.costs.nominal, dtype=float).tolist(),
+                   np.asarray(self.meta.edge_usage, dtype=float).tolist(),
+                   np.asarray(self.meta.attack_marginals, dtype=float).tolist())
+        edges = [{"from": u, "to": v, "stages": k, "attacked_cost": w, "nominal_cost": m,
+                  "use_probability": q, "attack_probability": h}
+                 for u, v, k, w, m, q, h in cols]
         out: dict[str, Any] = {
             "roadmap": rm.name,
             "value": self.value,

@@ -24,9 +24,8 @@ import heapq
 from functools import cached_property
 
 import numpy as np
-import scipy.sparse as sp
-from scipy.sparse.csgraph import dijkstra
 
+from ._lazy import csgraph, sparse as sp
 from .errors import MetaGameError
 
 if TYPE_CHECKING:
@@ -75,7 +74,7 @@ class CsrDijkstra:
         settled (then unsettled distances are tentative, ``>=`` the target's)."""
         if self.small:
             return small_dijkstra(self.data.tolist(), *self._lists, source, limit, target)
-        return dijkstra(self.matrix, directed=True, indices=source, return_predecessors=True,
+        return csgraph.dijkstra(self.matrix, directed=True, indices=source, return_predecessors=True,
                         limit=limit)
 
 

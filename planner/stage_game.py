@@ -30,8 +30,8 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.optimize import linprog
 
+from ._lazy import optimize
 from .errors import GameError
 
 __all__ = [
@@ -197,7 +197,7 @@ def _lp_strategy(B: np.ndarray) -> np.ndarray:
     A_eq = np.ones((1, m + 1))
     A_eq[0, -1] = 0.0
     bounds = [(0.0, None)] * m + [(None, None)]
-    res = linprog(c, A_ub=A_ub, b_ub=np.zeros(n), A_eq=A_eq, b_eq=[1.0], bounds=bounds,
+    res = optimize.linprog(c, A_ub=A_ub, b_ub=np.zeros(n), A_eq=A_eq, b_eq=[1.0], bounds=bounds,
                   method="highs-ds")
     if res.status != 0 or res.x is None:  # pragma: no cover - a bounded feasible LP
         raise GameError(f"stage game LP failed: {res.message}")

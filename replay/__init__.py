@@ -1,7 +1,7 @@
 """Rerun recordings of plans and flights, the .tlog rebuild, the reader, viewer and screenshots.
 
 Public API (lazy): :func:`record_plan` (``replay.recorder``), :func:`record_flight`
-(``replay.flight``). May import: :mod:`planner`, and of :mod:`mission` only the record types it
+(``replay.flight``), :func:`show_roadmap` (``replay.roadmap_view``: a roadmap with its world). May import: :mod:`planner`, and of :mod:`mission` only the record types it
 reads (``mission.flight.records``, the shared progress rules ``mission.flight.progress``, the
 mission model ``mission.link.items`` / ``files`` / ``plan_file``, ``mission.link.output_watch``).
 """
@@ -11,7 +11,8 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-_EXPORTS = {"record_plan": ".recorder", "record_flight": ".flight", "FlightRecorder": ".flight"}
+_EXPORTS = {"record_plan": ".recorder", "record_flight": ".flight", "FlightRecorder": ".flight",
+            "show_roadmap": ".roadmap_view"}
 __all__ = sorted(_EXPORTS)
 
 

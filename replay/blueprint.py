@@ -18,8 +18,9 @@ import numpy as np
 import rerun.blueprint as rrb
 
 from . import entities as ent
+from .world_log import world_of, world_points
 
-__all__ = ["build_blueprint", "map_zoom", "shown_policy_edges", "MAX_SHOWN_POLICIES",
+__all__ = ["build_blueprint", "map_zoom", "eye_3d", "shown_policy_edges", "MAX_SHOWN_POLICIES",
            "flight_panels", "flight_blueprint", "simulation_panels"]
 
 MAX_SHOWN_POLICIES = 12     # edges whose series the default policy views show
@@ -48,6 +49,20 @@ def map_zoom(lat: np.ndarray, lon: np.ndarray, *, width_px: float = 360.0,
     if not zooms:
         return 16.0
     return float(np.clip(min(zooms) - 0.3, 1.0, 18.0))
+
+
+def eye_3d(east: np.ndarray, north: np.ndarray, up: float) -> rrb.EyeControls3D:
+    """An orbit eye looking at the box around ``east``/``north`` (ENU m) at altitude ``up`` from
+    the south, about 50 degrees above the horizon, far enough for the box to fill the view."""
+    east = np.asarray(east, dtype=float)
+    north = np.asarray(north, dtype=float)
+    if east.size == 0:
+        return rrb.EyeControls3D(kind=rrb.Eye3DKind.Orbital)
+    cx, cy = 0.5 * (east.min() + east.max()), 0.5 * (north.min() + north.max())
+    size = max(float(np.ptp(east)), float(np.ptp(north)), 50.0)
+    cy -= 0.06 * size                      # the near (south) edge looms larger: keep it in view
+    return rrb.EyeControls3D(kind=rrb.Eye3DKind.Orbital, look_target=[cx, cy, up],
+                             position=[cx, cy - 0.72 * size, up + 0.9 * size], eye_up=[0, 0, 1])
 
 
 def shown_policy_edges(route, logged: Sequence[int], limit: int = MAX_SHOWN_POLICIES) -> list[int]:
@@ -97,10 +112,15 @@ def build_blueprint(route, *, policy_edges: Sequence[int] | None = None,
     probs = [f"+ /{ent.policy_entity(names[e], s)}" for e in shown for s in ("defend", "attack")]
     values = [f"+ /{ent.policy_entity(names[e], 'value')}" for e in shown]
     more = "" if len(shown) == len(list(logged)) else f" ({len(shown)} most used/attacked edges)"
+    w_ll, w_en = world_points(world_of(rm), rm.origin)     # the world's zones are in view too
+    up = float(np.median(rm.up)) if rm.n_nodes else 0.0
     spatial = rrb.Vertical(
-        rrb.Spatial3DView(origin=f"/{ent.WORLD}", name="roadmap (ENU, m)"),
-        rrb.MapView(origin=f"/{ent.MAP}", name="map (WGS84)", zoom=map_zoom(rm.lat, rm.lon)),
-        row_shares=[1.0, 1.0])
+        rrb.Spatial3DView(origin=f"/{ent.WORLD}", name="roadmap (ENU, m)",
+                          eye_controls=eye_3d(np.r_[rm.east, w_en[:, 0]],
+                                              np.r_[rm.north, w_en[:, 1]], up)),
+        rrb.MapView(origin=f"/{ent.MAP}", name="map (WGS84)",
+                    zoom=map_zoom(np.r_[rm.lat, w_ll[:, 0]], np.r_[rm.lon, w_ll[:, 1]])),
+        row_shares=[1.6, 1.0])                             # 3D: the labels need room
     policy = rrb.Vertical(
         rrb.TimeSeriesView(origin=f"/{ent.POLICY}", contents=probs or "$origin/**",
                            name=f"stage policy P(defend), P(attack){more}",
@@ -108,15 +128,19 @@ def build_blueprint(route, *, policy_edges: Sequence[int] | None = None,
         rrb.TimeSeriesView(origin=f"/{ent.POLICY}", contents=values or "$origin/**",
                            name=f"edge-game value V_k{more}",
                            axis_y=rrb.ScalarAxis(range=_value_range(route, shown))),
-        rrb.Horizontal(rrb.BarChartView(origin=f"/{ent.ROUTE_PATHS}", name="P(path)"),
-                       rrb.BarChartView(origin=f"/{ent.ROUTE_ATTACKS}", name="P(attack set)")),
-        rrb.Horizontal(rrb.TextDocumentView(origin=f"/{ent.ROUTE_LEGEND}", name="bars"),
+        rrb.Horizontal(rrb.BarChartView(origin=f"/{ent.ROUTE_PATHS}",
+                                        name="P(path), bar i = path i of 'bars'"),
+                       rrb.BarChartView(origin=f"/{ent.ROUTE_ATTACKS}",
+                                        name="P(attack set), bar i = set i of 'bars'")),
+        rrb.Horizontal(rrb.TextDocumentView(origin=f"/{ent.ROUTE_LEGEND}",
+                                            name="bars: paths and attack sets"),
                        rrb.TextLogView(origin=f"/{ent.EVENTS}", name="events")),
         row_shares=[1.0, 1.0, 1.0, 1.0])
     columns: list = [spatial, policy]
     if flight_panels:
         columns.append(rrb.Vertical(*flight_panels))
-    return rrb.Blueprint(rrb.Horizontal(*columns), collapse_panels=True)
+    shares = [1.2] + [1.0] * (len(columns) - 1)        # the roadmap views get the most room
+    return rrb.Blueprint(rrb.Horizontal(*columns, column_shares=shares), collapse_panels=True)
 
 
 def flight_panels() -> list:

@@ -10,7 +10,11 @@ this module, so the layout of a recording is defined once:
 ``world/roadmap/attacks``      Points3D at edge midpoints, size = attacker's P(attack)
 ``world/roadmap/heuristic``    LineStrips3D, Algorithm 1's path (L_SEA)
 ``world/roadmap/sampled``      LineStrips3D, the path drawn to fly (+ ``/waypoints``: stage points)
-``map/roadmap/...``            the same as GeoPoints / GeoLineStrings (WGS84)
+``world/roadmap/labels``       Points3D, the only labels shown: flown path's nodes, P(att) of the
+                               attacked edges; every other label is for hover only
+``world/area``, ``/no_fly``    LineStrips3D, the world's area and no-fly zones (replay.world_log)
+``world/threats``              LineStrips3D, threat reach circles (+ ``/sites``); ``world/rally``
+``map/...``                    the same as GeoPoints / GeoLineStrings (WGS84)
 ``route/paths``                BarChart, P(path) of the secure mixed route (Eq. MGZS-sol)
 ``route/attacks``              BarChart, P(attack set)
 ``route/legend``               TextDocument: which bar is which path / attack set
@@ -47,7 +51,9 @@ import numpy as np
 __all__ = [
     "STAGE_TIMELINE", "FLIGHT_TIMELINE", "APPLICATION_ID",
     "WORLD", "WORLD_NODES", "WORLD_EDGES", "WORLD_ATTACKS", "WORLD_HEURISTIC", "WORLD_SAMPLED",
-    "WORLD_WAYPOINTS", "WORLD_VEHICLE",
+    "WORLD_WAYPOINTS", "WORLD_VEHICLE", "WORLD_LABELS", "WORLD_AREA", "WORLD_NO_FLY",
+    "WORLD_THREATS", "WORLD_THREAT_SITES", "WORLD_RALLY", "MAP_AREA", "MAP_NO_FLY", "MAP_THREATS",
+    "MAP_THREAT_SITES", "MAP_RALLY", "AREA_COLOR", "NO_FLY_COLOR", "THREAT_COLOR", "RALLY_COLOR",
     "MAP", "MAP_NODES", "MAP_EDGES", "MAP_ATTACKS", "MAP_HEURISTIC", "MAP_SAMPLED",
     "MAP_WAYPOINTS", "MAP_VEHICLE",
     "ROUTE", "ROUTE_PATHS", "ROUTE_ATTACKS", "ROUTE_LEGEND", "POLICY", "EVENTS", "FLIGHT",
@@ -74,6 +80,12 @@ WORLD_HEURISTIC = "world/roadmap/heuristic"
 WORLD_SAMPLED = "world/roadmap/sampled"
 WORLD_WAYPOINTS = "world/roadmap/sampled/waypoints"
 WORLD_VEHICLE = "world/vehicle"
+WORLD_LABELS = "world/roadmap/labels"
+WORLD_AREA = "world/area"
+WORLD_NO_FLY = "world/no_fly"
+WORLD_THREATS = "world/threats"
+WORLD_THREAT_SITES = "world/threats/sites"
+WORLD_RALLY = "world/rally"
 
 MAP = "map"
 MAP_NODES = "map/roadmap/nodes"
@@ -83,6 +95,11 @@ MAP_HEURISTIC = "map/roadmap/heuristic"
 MAP_SAMPLED = "map/roadmap/sampled"
 MAP_WAYPOINTS = "map/roadmap/sampled/waypoints"
 MAP_VEHICLE = "map/vehicle"
+MAP_AREA = "map/area"
+MAP_NO_FLY = "map/no_fly"
+MAP_THREATS = "map/threats"
+MAP_THREAT_SITES = "map/threats/sites"
+MAP_RALLY = "map/rally"
 
 ROUTE = "route"
 ROUTE_PATHS = "route/paths"
@@ -145,6 +162,10 @@ VEHICLE_COLOR = (255, 255, 255, 255)
 DETECT_COLOR = (255, 200, 0, 230)
 SWITCH_COLOR = (40, 220, 120, 255)
 COST_COLOR = (255, 140, 60, 255)
+AREA_COLOR = (110, 200, 120, 255)     # the world's area (inclusion polygon)
+NO_FLY_COLOR = (255, 70, 70, 255)     # no-fly zones
+THREAT_COLOR = (170, 130, 255, 255)   # threat reach circles and sites
+RALLY_COLOR = (60, 220, 90, 255)
 
 
 def _escape(part: str) -> str:

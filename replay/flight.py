@@ -29,6 +29,7 @@ from .blueprint import flight_panels
 from .errors import ReplayError
 from .flight_setup import flight_only_setup, summary_text
 from .recorder import RecordingSetup, log_plan, recording_for
+from .flight_text import measured_scalars, measured_text
 from .flight_text import (FlightRecording, _close_times, _edge_text, _finite, _ui,  # noqa: F401
                           event_level)
 from .viewer import ViewerProcess
@@ -243,8 +244,11 @@ class FlightRecorder:
                 f"{'yes' if d.detected else 'no'}"
                 f"{f', cost {cost:g}' if _finite(cost) else ''}"
                 + (f" ({d.note})" if d.note else ""))
+        text += measured_text(d)
         self._log(ent.FLIGHT_STAGES, rr.TextLog(text, level="WARN" if d.attack else "INFO"),
                   t=d.t, n=n)
+        for path, value in measured_scalars(d):    # the stage's measured cost components
+            self._log(path, rr.Scalars(value), t=tc, n=n)
         if d.command is not None:
             self._counts["switches"] += 1
             ok = d.ack in (None, "MAV_RESULT_ACCEPTED") and getattr(d, "confirmed", None) is not False
@@ -305,6 +309,9 @@ class FlightRecorder:
             return
         if _finite(result.cost):
             self._log(ent.FLIGHT_COST, rr.Scalars(float(result.cost)))
+        for path in (ent.WORLD_STAGE, ent.MAP_STAGE):      # no stage in force after the flight
+            if path in self._logged:
+                self._log(path, rr.Clear(recursive=False))
         self._log(ent.FLIGHT_SUMMARY, rr.TextDocument(summary_text(result),
                                                       media_type=rr.MediaType.MARKDOWN))
         self.close()

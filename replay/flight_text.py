@@ -9,7 +9,12 @@ from typing import Any
 
 from .viewer import ViewerProcess
 
-__all__ = ["event_level", "FlightRecording"]
+__all__ = ["event_level", "FlightRecording", "measured_text", "measured_scalars", "MEASURED_PATHS"]
+
+#: entity path of each measured stage component the flight recorder plots (at the stage's end)
+MEASURED_PATHS = {"detection_latency": "flight/detection_latency_s",
+                  "undetected_seconds": "flight/undetected_s",
+                  "cross_track": "flight/cross_track_m", "position_error": "flight/position_error_m"}
 
 _LEVELS = {"ATTACK": "ERROR", "DETECTED": "WARN", "INCOMPLETE": "ERROR", "TIMEOUT": "ERROR",
            "INTERRUPTED": "ERROR", "MISSED": "WARN", "LINK_LOST": "WARN", "COMMAND_FAILED": "WARN",
@@ -65,3 +70,29 @@ def _close_times(result: Any) -> list[float]:
         nxt = [float(s.t) for s in stages[i + 1:] if not s.missed][:1]
         out.append(hit[0] if hit else (nxt[0] if nxt else max(end, float(d.t))))
     return out
+
+
+def measured_scalars(d: Any) -> list[tuple[str, float]]:
+    """(entity path, value) of the stage's finite measured components (:data:`MEASURED_PATHS`;
+    a record without them, e.g. an old one, gives none)."""
+    out = []
+    for name, path in MEASURED_PATHS.items():
+        v = getattr(d, name, math.nan)
+        if v is not None and math.isfinite(float(v)):
+            out.append((path, float(v)))
+    return out
+
+
+def measured_text(d: Any) -> str:
+    """The stage text's measured part: attack window, detection latency, track errors."""
+    g = lambda name: getattr(d, name, math.nan)  # noqa: E731
+    parts = []
+    if _finite(g("attack_start"), g("attack_end")):
+        parts.append(f"attack {g('attack_start'):.2f}-{g('attack_end'):.2f} s")
+    if _finite(g("detection_latency")):
+        parts.append(f"detected after {g('detection_latency'):.2f} s")
+    if _finite(g("cross_track")):
+        parts.append(f"cross-track max {g('cross_track'):.1f} m")
+    if _finite(g("position_error")):
+        parts.append(f"true-vs-estimated {g('position_error'):.1f} m")
+    return f" [{'; '.join(parts)}]" if parts else ""

@@ -1,8 +1,10 @@
 """The plan's content in a recording: the roadmap in 3D and on the map coloured by the
 defender's edge usage and marked with the attacker's marginals (Eq. MGZS-sol), Algorithm 1's
 path, the sampled path, the bar charts of the mixed strategies and, per edge, the stage policies
-y_k*[D], z_k*[A] and values V_k of its edge-game (Eq. V_k - lvl1). Used by
-:mod:`replay.recorder` (plans), :mod:`replay.flight` and :mod:`replay.simulation`.
+y_k*[D], z_k*[A] and values V_k of its edge-game (Eq. V_k - lvl1), and the roadmap's world
+(:mod:`replay.world_log`). Only the labels that matter are shown in 3D (``world/roadmap/labels``:
+the flown path's nodes, P(att) of the attacked edges); every node and edge keeps its label for
+hover. Used by :mod:`replay.recorder` (plans), :mod:`replay.flight` and :mod:`replay.simulation`.
 """
 
 from __future__ import annotations
@@ -14,11 +16,14 @@ import numpy as np
 import rerun as rr
 
 from . import entities as ent
+from .world_log import log_world, world_of
 
-__all__ = ["log_plan", "policy_edges", "MAX_POLICY_EDGES", "MAX_LABELS"]
+__all__ = ["log_plan", "policy_edges", "MAX_POLICY_EDGES", "MAX_LABELS",
+           "SHOWN_NODE_LABELS"]
 
 MAX_POLICY_EDGES = 2000   # above this many edges, policies only for used/attacked edges
 MAX_LABELS = 5000         # above this many nodes/edges, labels only where the mix lives
+SHOWN_NODE_LABELS = 30    # above this many nodes, node ids are hover-only (start/goal shown)
 _EPS = 1e-12
 
 
@@ -93,8 +98,11 @@ def log_plan(stream: rr.RecordingStream, route, *, sample=None,
         logged.append(path)
 
     labels = N <= max_labels and E <= max_labels
+    log(ent.WORLD, rr.ViewCoordinates.RIGHT_HAND_Z_UP)          # ENU
     _log_nodes(log, rm, meta, enu, latlon, max_labels)
     _log_edges(log, rm, use, att, enu, latlon, max_labels)
+    _log_key_labels(log, route, sample, att, enu)
+    log_world(log, world_of(rm), rm.origin, up=float(np.median(rm.up)) if N else 0.0)
     _log_heuristic(log, route, meta, enu, latlon)
     if sample is not None:
         _log_sample(log, rm, sample, enu)
@@ -127,7 +135,7 @@ def _log_nodes(log, rm, meta, enu: np.ndarray, latlon: np.ndarray, max_labels: i
         node_labels = [str(ids[i]) if i in keep else "" for i in range(N)]
     shrink = min(1.0, math.sqrt(100.0 / max(N, 1)))       # dense roadmaps: smaller dots
     log(ent.WORLD_NODES, rr.Points3D(enu, colors=colors, radii=_ui(max(1.0, 4.0 * shrink)),
-                                     labels=node_labels))
+                                     labels=node_labels, show_labels=N <= SHOWN_NODE_LABELS))
     log(ent.MAP_NODES, rr.GeoPoints(lat_lon=latlon, colors=colors,
                                     radii=_ui(max(1.0, 5.0 * shrink))))
 
@@ -147,16 +155,45 @@ def _log_edges(log, rm, use: np.ndarray, att: np.ndarray, enu: np.ndarray,
     if E <= max_labels:
         edge_labels = [f"{rm.edge_nodes(e)[0]}-{rm.edge_nodes(e)[1]} P(use)={use[e]:.3f} "
                        f"P(att)={att[e]:.3f}" for e in range(E)]
-    log(ent.WORLD_EDGES, rr.LineStrips3D(strips, colors=ecolors, radii=ewidth, labels=edge_labels))
+    log(ent.WORLD_EDGES, rr.LineStrips3D(strips, colors=ecolors, radii=ewidth, labels=edge_labels,
+                                         show_labels=False))     # hover; key ones: labels
     log(ent.MAP_EDGES, rr.GeoLineStrings(lat_lon=geo, colors=ecolors, radii=ewidth))
     hit = np.flatnonzero(att > _EPS)
     mid = 0.5 * (enu[tail[hit]] + enu[head[hit]])
     mid_geo = 0.5 * (latlon[tail[hit]] + latlon[head[hit]])
     hit_labels = [f"P(att)={att[e]:.3f}" for e in hit]
     log(ent.WORLD_ATTACKS, rr.Points3D(mid, colors=np.tile(ent.ATTACK_COLOR, (len(hit), 1)),
-                                       radii=_ui(3.0 + 9.0 * att[hit]), labels=hit_labels))
+                                       radii=_ui(3.0 + 9.0 * att[hit]), labels=hit_labels,
+                                       show_labels=False))
     log(ent.MAP_ATTACKS, rr.GeoPoints(lat_lon=mid_geo, colors=np.tile(ent.ATTACK_COLOR,
                                       (len(hit), 1)), radii=_ui(3.0 + 9.0 * att[hit])))
+
+
+def _log_key_labels(log, route, sample, att: np.ndarray, enu: np.ndarray) -> None:
+    """The labels shown in 3D (``world/roadmap/labels``): the ids of the nodes of the path to
+    fly (when node ids are hover-only, i.e. more than ``SHOWN_NODE_LABELS`` nodes), and P(att) at
+    the midpoint of each attacked edge (Eq. MGZS-sol's marginals). Every other label
+    (P(use)/P(att) of every edge, node ids) stays for hover only, so big roadmaps stay readable."""
+    rm = route.roadmap
+    ids = rm.node_ids
+    pts, labels, colors = [], [], []
+    if rm.n_nodes > SHOWN_NODE_LABELS:
+        path = ([int(i) for i in sample.node_indices] if sample is not None
+                else [int(i) for i in route.meta.heuristic_path])
+        for i in dict.fromkeys([int(rm.start)] + path + [int(rm.goal)]):
+            what = "start " if i == rm.start else ("goal " if i == rm.goal else "")
+            pts.append(enu[i])
+            labels.append(f"{what}{ids[i]}")
+            colors.append(ent.START_COLOR if i == rm.start else
+                          ent.GOAL_COLOR if i == rm.goal else ent.SAMPLED_COLOR)
+    for e in np.flatnonzero(att > _EPS):
+        t, h = int(rm.tail[e]), int(rm.head[e])
+        pts.append(0.5 * (enu[t] + enu[h]))
+        labels.append(f"P(att)={att[e]:.2f}")          # which edge: hover, the bars' list
+        colors.append(ent.ATTACK_COLOR)
+    log(ent.WORLD_LABELS, rr.Points3D(np.asarray(pts, dtype=float).reshape(-1, 3),
+                                      colors=np.asarray(colors, dtype=np.uint8).reshape(-1, 4),
+                                      radii=_ui(1.5), labels=labels, show_labels=True))
 
 
 def _log_heuristic(log, route, meta, enu: np.ndarray, latlon: np.ndarray) -> None:
@@ -165,7 +202,8 @@ def _log_heuristic(log, route, meta, enu: np.ndarray, latlon: np.ndarray) -> Non
     h_label = (f"Algorithm 1: {_fmt_path(route.heuristic_path, 12)} "
                f"(L_SEA={route.heuristic_value:.6g})")
     log(ent.WORLD_HEURISTIC, rr.LineStrips3D([enu[h]], colors=[ent.HEURISTIC_COLOR],
-                                             radii=_ui(2.0), labels=[h_label]))
+                                             radii=_ui(2.0), labels=[h_label],
+                                             show_labels=False))
     log(ent.MAP_HEURISTIC, rr.GeoLineStrings(lat_lon=[latlon[h]], colors=[ent.HEURISTIC_COLOR],
                                              radii=_ui(2.0)))
 
@@ -219,7 +257,7 @@ def _log_sample(log, rm, sample, enu: np.ndarray) -> None:
     nodes = np.asarray(sample.node_indices, dtype=np.int64)
     label = f"sampled: {_fmt_path(sample.nodes, 12)} (P={sample.probability:.4g})"
     log(ent.WORLD_SAMPLED, rr.LineStrips3D([enu[nodes]], colors=[ent.SAMPLED_COLOR],
-                                           radii=_ui(2.5), labels=[label]))
+                                           radii=_ui(2.5), labels=[label], show_labels=False))
     pts, geo = [], []
     for j, (e, rev) in enumerate(zip(sample.edges, sample.reversed)):
         a, b = (int(rm.head[e]), int(rm.tail[e])) if rev else (int(rm.tail[e]), int(rm.head[e]))
@@ -241,15 +279,24 @@ def _log_sample(log, rm, sample, enu: np.ndarray) -> None:
 
 
 def _legend(route, routes, attacks) -> str:
-    lines = [f"## Secure mixed route: W_NE = {route.value:.10g}", "",
-             f"Algorithm 1: {_fmt_path(route.heuristic_path)}, L_SEA = "
-             f"{route.heuristic_value:.10g}", "",
-             "### route/paths (defender)", "", "| bar | path | P(path) |", "|---|---|---|"]
-    lines += [f"| {i} | {_fmt_path(p)} | {q:.6f} |" for i, (p, q) in enumerate(routes)]
-    lines += ["", "### route/attacks (attacker)", "", "| bar | attacked edges | P(attack) |",
+    # the bar charts' names (rerun 0.41's BarChart has none): first a list, which wraps in a
+    # narrow panel, then the tables with every digit
+    lines = [f"**Secure mixed route: W_NE = {route.value:.6g}**", "",
+             "**P(path)**, bar = path:", ""]
+    lines += [f"- **{i}**: P={q:.3f}, {_fmt_path(p, 16).replace(' -> ', ' → ')}"
+              for i, (p, q) in enumerate(routes)]
+    lines += ["", "**P(attack set)**, bar = attacked edges:", ""]
+    lines += [f"- **{i}**: P={q:.3f}, {', '.join(f'{u}-{v}' for u, v in a)}"
+              for i, (a, q) in enumerate(attacks)]
+    lines += ["", "### route/paths (defender): bar = path", "", "| bar | path | P(path) |",
               "|---|---|---|"]
+    lines += [f"| {i} | {_fmt_path(p)} | {q:.6f} |" for i, (p, q) in enumerate(routes)]
+    lines += ["", "### route/attacks (attacker): bar = attacked edges", "",
+              "| bar | attacked edges | P(attack) |", "|---|---|---|"]
     lines += [f"| {i} | {', '.join(f'{u}-{v}' for u, v in a)} | {q:.6f} |"
               for i, (a, q) in enumerate(attacks)]
+    lines += ["", f"Exact: W_NE = {route.value:.10g}; Algorithm 1: "
+              f"{_fmt_path(route.heuristic_path)}, L_SEA = {route.heuristic_value:.10g}"]
     return "\n".join(lines)
 
 

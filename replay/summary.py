@@ -3,7 +3,10 @@
 Uses rerun's own reader (``rerun.chunk.RrdReader``, rerun 0.41): the first recording store of
 the file is streamed chunk by chunk; nothing is decoded by hand. A file that is not a rerun
 recording, is cut short or is corrupt raises :class:`~replay.errors.ReplayError` with one line
-naming the file, never a traceback.
+naming the file, never a traceback. That reader can abort the process on damaged bytes (a
+native panic), so every file is first read in a child process (:mod:`replay.rrd_guard`), which
+also validates each chunk's arrays and, with a footer, that every chunk it lists is there;
+:func:`summarize_rrd` returns the child's summary, the other readers open only such files.
 
 A file written by a recorder that was closed properly ends with a footer (manifest). With
 ``strict=True`` (default) a file without one counts as truncated; ``strict=False`` reads the
@@ -22,7 +25,7 @@ import numpy as np
 from .errors import ReplayError
 
 __all__ = ["EntitySummary", "TimeRange", "RrdSummary", "summarize_rrd", "format_summary",
-           "read_scalars", "read_column", "iter_chunks"]
+           "read_scalars", "read_column", "iter_chunks", "summarize_here"]
 
 _ROW_ID = "rerun.controls.RowId"
 
@@ -100,10 +103,8 @@ def _reason(path: str, exc: BaseException) -> str:
     return text
 
 
-def _open(path: str | os.PathLike, strict: bool):
-    """RrdReader of the first recording store + facts; ReplayError for anything unreadable."""
-    from rerun.chunk import RrdReader
-
+def _precheck(path: str | os.PathLike) -> str:
+    """The path, if it names a readable file that starts like a rerun recording."""
     p = os.fspath(path)
     if not os.path.exists(p):
         raise ReplayError(f"{p}: no such file")
@@ -118,6 +119,22 @@ def _open(path: str | os.PathLike, strict: bool):
         raise ReplayError(f"{p}: empty file, not a rerun recording")
     if not magic.startswith(b"RRF"):
         raise ReplayError(f"{p}: not a rerun recording (no RRF header; starts with {magic!r})")
+    return p
+
+
+def _guard(path: str | os.PathLike, strict: bool):
+    """The summary read by the child process (:mod:`replay.rrd_guard`); ReplayError if the file
+    is unreadable there (corrupt, or the reader crashed or hung)."""
+    from .rrd_guard import guarded_summary
+
+    return guarded_summary(_precheck(path), strict)
+
+
+def _open(path: str | os.PathLike, strict: bool):
+    """RrdReader of the first recording store + facts; ReplayError for anything unreadable."""
+    from rerun.chunk import RrdReader
+
+    p = _precheck(path)
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")          # "no footer" warning: handled below
@@ -142,14 +159,26 @@ def _open(path: str | os.PathLike, strict: bool):
     return p, reader, recordings, blueprints, complete
 
 
+def _footer_chunks(reader, store) -> int | None:
+    """Chunks the footer (manifest) lists for ``store``, None without a readable footer."""
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            return len(reader.store(store=store).summary().splitlines())
+    except Exception:
+        return None
+
+
 def iter_chunks(path: str | os.PathLike, *, strict: bool = True) -> Iterator:
     """Chunks (``rerun.chunk.Chunk``) of the first recording in ``path``.
 
     Raises
     ------
     ReplayError
-        The file is missing, not a rerun recording, truncated or corrupt.
+        The file is missing, not a rerun recording, truncated or corrupt (read in a child
+        process first: :mod:`replay.rrd_guard`).
     """
+    _guard(path, strict)
     p, reader, recordings, _bp, _complete = _open(path, strict)
     yield from _stream(p, reader, recordings)
 
@@ -187,6 +216,9 @@ def _as_number(values: np.ndarray, kind: str) -> np.ndarray:
 def summarize_rrd(path: str | os.PathLike, *, strict: bool = True) -> RrdSummary:
     """Entities (rows, component columns), time range per timeline of a rerun recording.
 
+    The file is read in a child process (:mod:`replay.rrd_guard`): a native crash of rerun's
+    reader on damaged bytes is a ReplayError here, not the end of this process.
+
     Parameters
     ----------
     path : ``.rrd`` file.
@@ -199,7 +231,17 @@ def summarize_rrd(path: str | os.PathLike, *, strict: bool = True) -> RrdSummary
     Raises
     ------
     ReplayError
-        Missing file, not a recording, truncated or corrupt (one line naming the file).
+        Missing file, not a recording, truncated or corrupt, or rerun's reader crashed on it
+        (one line naming the file).
+    """
+    return _guard(path, strict)
+
+
+def summarize_here(path: str | os.PathLike, *, strict: bool = True) -> RrdSummary:
+    """:func:`summarize_rrd` read in this process (what the guard's child runs).
+
+    Each chunk's arrays are validated in full; with ``strict``, a stream that ends before the
+    chunks its footer lists is corrupt (rerun logs that and stops quietly).
     """
     p, reader, recordings, blueprints, complete = _open(path, strict)
     ents: dict[str, dict] = {}
@@ -210,6 +252,11 @@ def summarize_rrd(path: str | os.PathLike, *, strict: bool = True) -> RrdSummary
         n = int(chunk.num_rows)
         rows += n
         batch = chunk.to_record_batch()
+        try:
+            batch.validate(full=True)
+        except Exception as exc:
+            raise ReplayError(f"{p}: corrupt rerun recording (chunk {chunks} of "
+                              f"{chunk.entity_path}: {_one_line(exc)[:160]})") from None
         tl = [name for name in chunk.timeline_names]
         e = ents.setdefault(chunk.entity_path, {"rows": 0, "static": 0, "cols": {}, "tl": {}})
         e["rows"] += n
@@ -230,6 +277,10 @@ def summarize_rrd(path: str | os.PathLike, *, strict: bool = True) -> RrdSummary
             t["min"] = min(t["min"], float(num.min()))
             t["max"] = max(t["max"], float(num.max()))
             t["rows"] += int(num.size)
+    listed = _footer_chunks(reader, recordings[0]) if strict and complete else None
+    if listed is not None and chunks < listed:
+        raise ReplayError(f"{p}: corrupt rerun recording (its chunks stop after {chunks} of the "
+                          f"{listed} its footer lists)")
     entities = tuple(EntitySummary(path=k, rows=v["rows"], static_rows=v["static"],
                                    columns=tuple(v["cols"]), timelines=tuple(v["tl"]))
                      for k, v in sorted(ents.items()))

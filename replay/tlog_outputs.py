@@ -36,6 +36,7 @@ from dataclasses import dataclass, replace
 from typing import Any, Sequence
 
 from mission.link.items import DO_SET_ACTUATOR, DO_SET_RELAY, DO_SET_SERVO
+from mission.link.output_watch import output_state
 
 from .tlog_mission import SWITCH_COMMANDS, ack_name, command_params, command_text
 
@@ -48,7 +49,6 @@ _OWN_DEFAULT = (255, 190)                 # what ``fly`` uses (MAV_COMP_ID_MISSI
 _POKES = (511, 512)                       # SET_MESSAGE_INTERVAL, REQUEST_MESSAGE
 _ACCEPTED, _IN_PROGRESS = 0, 5
 _ACTUATOR_SET_FUNCTION = 300              # PX4 "Offboard Actuator Set 1" is 301
-_PWM_MID = 1500.0
 _INT_TYPES = (1, 2, 3, 4, 5, 6)           # MAV_PARAM_TYPE_(U)INT8..INT32
 LATE_REPORT = 1.0          # s after a stage a report still confirms its last switch (latency)
 _PREVIOUS_ON = "detected by the previous stage's countermeasure (still on at the leg start)"
@@ -211,33 +211,8 @@ class OutputTrack:
             self.channel = None
 
     def state_of(self, msg: Any) -> bool | None:
-        """The on/off state a report shows for the output, None if it says nothing of it."""
-        mtype, a = msg.get_type(), self.actuator
-        if mtype == "RELAY_STATUS":
-            if a.kind != "relay" or not int(msg.present) >> a.index & 1:
-                return None
-            return bool(int(msg.on) >> a.index & 1)
-        c = self.channel
-        if c is None or a.kind == "relay":
-            return None
-        if mtype == "SERVO_OUTPUT_RAW":
-            port = int(getattr(msg, "port", 0) or 0)
-            field = c if port == 0 else c - 8 * port
-            pwm = getattr(msg, f"servo{field}_raw", None) if 1 <= field <= 16 else None
-            return None if pwm in (None, 0, 65535) else self._value_on(float(pwm))
-        if mtype == "ACTUATOR_OUTPUT_STATUS":
-            values = list(msg.actuator)
-            if c > len(values) or not int(msg.active) >> (c - 1) & 1 or \
-                    not math.isfinite(values[c - 1]):
-                return None
-            return self._value_on(float(values[c - 1]))
-        return None
-
-    def _value_on(self, v: float) -> bool:
-        a = self.actuator
-        if a.kind == "servo" or abs(v) <= 1.0 + 1e-6:     # a PWM of the servo, or -1..1
-            return bool(a.is_on(v))
-        return v > _PWM_MID if a.on > a.off else v < _PWM_MID
+        """The on/off state a report shows for the output (the live watch's rule), or None."""
+        return output_state(msg, self.actuator, self.channel)
 
     # -------------------------------------------------------------------------- questions
     def channel_at(self, t: float) -> int | None:

@@ -3,7 +3,9 @@
 A .tlog is a sequence of records: an 8-byte big-endian microsecond timestamp, then one raw
 MAVLink 1 or 2 packet (what ``secure-route fly --tlog``, QGroundControl and MAVProxy write, both
 directions). :func:`check_tlog` walks the framing so that a file cut short or damaged is a
-one-line :class:`~replay.errors.ReplayError` (pymavlink itself skips a cut tail silently);
+one-line :class:`~replay.errors.ReplayError` (pymavlink itself skips a cut tail silently), as
+is a record whose timestamp is not a time between 1970 and 2100 or lies hours away from both
+its neighbours (a damaged timestamp: MAVLink's CRC does not cover it);
 :func:`read_messages` reads the packets with pymavlink (``mavutil.mavlink_connection`` on the
 file, MAVLink 2 dialect). The reader is ``mavutil.mavmmaplog``, the class
 ``mavutil.mavlink_connection`` picks for an existing .tlog file, opened directly: that function
@@ -16,6 +18,8 @@ from __future__ import annotations
 import os
 import struct
 from typing import Any
+
+import numpy as np
 
 from mission.link.items import MissionItem
 
@@ -30,6 +34,13 @@ KEEP = frozenset({"HEARTBEAT", "GLOBAL_POSITION_INT", "MISSION_CURRENT", "MISSIO
                   # the vehicle's own report of the countermeasure output (replay.tlog_outputs)
                   "RELAY_STATUS", "SERVO_OUTPUT_RAW", "ACTUATOR_OUTPUT_STATUS", "PARAM_VALUE"})
 _GCS_TYPE, _INVALID_AUTOPILOT = 6, 8
+MAX_TIMESTAMP_US = 4_102_444_800_000_000
+"""2100-01-01 in microseconds since the epoch: a record stamped later (or at 0) is damaged. The
+window also keeps every flight time (a difference of two stamps) inside rerun's int64
+nanosecond durations (292 years); logs of a vehicle without a clock (1970) stay readable."""
+STAMP_JUMP_US = 3_600_000_000
+"""A record stamped more than an hour away from both its neighbours, which agree with each other
+within the hour, is damaged (a clock step moves every later record, not one)."""
 
 
 def _mavutil():
@@ -77,6 +88,7 @@ def check_tlog(path: str | os.PathLike) -> int:
         raise ReplayError(f"{p}: empty file, not a MAVLink telemetry log")
     off = n = 0
     size = len(data)
+    starts: list[int] = []
     while off < size:
         if size - off < 9:
             raise _cut(p, off, n)
@@ -95,11 +107,38 @@ def check_tlog(path: str | os.PathLike) -> int:
                               f"MAVLink packet: byte 0x{magic:02x} where 0xFD/0xFE belongs)")
         if off + length > size:
             raise _cut(p, off, n)
+        starts.append(off)
         off += length
         n += 1
     if n and struct.unpack(">Q", data[:8])[0] == 0:
         raise ReplayError(f"{p}: not a timestamped telemetry log (first timestamp is 0)")
+    _check_stamps(p, data, np.asarray(starts, dtype=np.int64))
     return n
+
+
+def _check_stamps(p: str, data: bytes, starts: np.ndarray) -> None:
+    """Every record's timestamp lies in 1970..2100 and is no lone outlier (:data:`STAMP_JUMP_US`)."""
+    raw = np.frombuffer(data, dtype=np.uint8)[starts[:, None] + np.arange(8)]
+    stamps = np.ascontiguousarray(raw).view(">u8").ravel()
+    bad = (stamps == 0) | (stamps >= MAX_TIMESTAMP_US)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise ReplayError(f"{p}: corrupt telemetry log (record {i + 1} at byte {starts[i]}: "
+                          f"timestamp {int(stamps[i])} us is not a time between 1970 and 2100)")
+    s = stamps.astype(np.int64)
+    if s.size < 3:
+        return
+    far = np.abs(np.diff(s)) > STAMP_JUMP_US                 # record i vs i + 1
+    agree = np.abs(s[2:] - s[:-2]) <= STAMP_JUMP_US          # records i - 1 and i + 1
+    lone = np.zeros(s.size, dtype=bool)
+    lone[1:-1] = far[:-1] & far[1:] & agree
+    lone[0] = far[0] and not far[1]
+    lone[-1] = far[-1] and not far[-2]
+    if lone.any():
+        i = int(np.flatnonzero(lone)[0])
+        j = i + 1 if i == 0 else i - 1
+        raise ReplayError(f"{p}: corrupt telemetry log (record {i + 1} at byte {starts[i]}: "
+                          f"timestamp {(s[i] - s[j]) / 3.6e9:+.1f} h away from its neighbours)")
 
 
 def _cut(p: str, off: int, n: int) -> ReplayError:
@@ -144,8 +183,14 @@ def read_messages(path: str, strict: bool = True, keep: frozenset = KEEP) -> lis
                     raise ReplayError(f"{path}: corrupt telemetry log (message {len(out) + 1}: "
                                       f"{' '.join(reason.split())[:120]})")
                 continue
+            t = float(getattr(msg, "_timestamp", 0.0))
+            if not 0.0 < t < MAX_TIMESTAMP_US / 1e6:     # damaged stamp (lenient: skipped)
+                if strict:
+                    raise ReplayError(f"{path}: corrupt telemetry log (message {len(out) + 1}: "
+                                      f"timestamp {t:.6g} s is not a time between 1970 and 2100)")
+                continue
             if mtype in keep:
-                out.append((float(getattr(msg, "_timestamp", 0.0)), msg))
+                out.append((t, msg))
     finally:
         try:
             conn.close()

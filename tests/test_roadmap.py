@@ -404,7 +404,8 @@ ERRORS = [
     (lambda d: d.pop("start"), "start: missing required key"),
     (lambda d: d.update(stage_lenght=100), "stage_lenght: unknown key (did you mean 'stage_length'?)"),
     (lambda d: d.update(colour="red"), "colour: unknown key; allowed: name, origin, altitude, "
-     "stage_length, stage_cost, detections, attack_budget, stop, directed, start, goal, nodes, edges"),
+     "stage_length, stage_cost, detections, attack_budget, stop, directed, start, goal, nodes, edges, "
+     "world"),
     (lambda d: d.update(stage_length=0), "stage_length: must be positive, got 0"),
     (lambda d: d.update(detections=0), "detections: must be a positive integer, got 0"),
     (lambda d: d.update(attack_budget=True),

@@ -297,12 +297,18 @@ def test_protocol_errors_and_mission_types():
         assert g.recv("MISSION_ACK", timeout=2.0).type == MAV_MISSION_OPERATION_CANCELLED
         assert 0.3 < time.monotonic() - t0 < 1.5
         assert len(g.download()) == 2
-        # other mission types are answered, not held
-        ack, _ = g.upload([wp(47, 8, 0)], mission_type=1)
+        # fence and rally are stores of their own: a waypoint is no fence item (ArduPilot:
+        # UNSUPPORTED, the command is not a fence command), an empty rally list is served empty
+        g.c.mav.mission_count_send(1, 1, 1, 1)
+        assert g.recv(["MISSION_REQUEST", "MISSION_REQUEST_INT"],
+                      cond=lambda m: m.mission_type == 1) is not None
+        g.c.mav.mission_item_int_send(1, 1, 0, 0, 16, 0, 1, 0, 0, 0, 0, 470000000, 80000000, 0, 1)
+        ack = g.recv("MISSION_ACK", cond=lambda m: m.mission_type == 1)
         assert (ack.type, ack.mission_type) == (MAV_MISSION_UNSUPPORTED, 1)
         g.c.mav.mission_request_list_send(1, 1, 2)
-        ack = g.recv("MISSION_ACK")
-        assert (ack.type, ack.mission_type) == (MAV_MISSION_UNSUPPORTED, 2)
+        count = g.recv("MISSION_COUNT", cond=lambda m: m.mission_type == 2)
+        assert (count.count, count.mission_type) == (0, 2)
+        assert len(g.download()) == 2          # the mission is untouched
         # set current: message and command; out of range -> FAILED (MAVLink spec)
         g.c.mav.mission_set_current_send(1, 1, 1)
         assert g.recv("MISSION_CURRENT", cond=lambda m: m.seq == 1) is not None

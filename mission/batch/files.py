@@ -31,6 +31,15 @@ row); simulate: ``accounting``; fly: ``connect``, ``speedup``, ``attacker_seed``
 ``physical_attack`` (``"gps-glitch"`` on ArduPilot SITL); simulate and fly: ``attack_edge``
 (``"u,v"`` or ``[u, v]``: a fixed attacker) and ``attack_policy`` (``equilibrium`` | ``always`` |
 ``never``), as the CLI's ``--attack-edge`` / ``--attack-policy``.
+calibrate (``secure-route calibrate``, run before every other job): ``leg`` (m; or ``roadmap``:
+one stage of each edge), ``costs`` (the costs.json it writes), ``countermeasure``, ``runs``
+(sorties per condition, default 5), ``weights`` (a table), ``vehicle`` (embedded vehicle
+options, e.g. ``{defend_speed_factor = 0.5, gnss = {reject_timeout = 0}}``), ``glitch_offset``
+([north, east] m), ``physical_attack``, ``speedup``, ``connect``; fly also takes
+``countermeasure``, ``vehicle`` and ``glitch_offset``; plan, simulate and fly take
+``stage_cost_from`` (a costs.json: its S for the edges without their own; a fly row then has
+``measured_cost`` in the calibration's cost model). Both files are relative to the current
+folder (as the CLI's ``-o`` and ``--stage-cost-from``), made absolute when the batch is read.
 In ``[job.sweep]`` any of them may be a list; ``stages`` and ``generate`` may be tables of lists
 (``stages."S-T" = [2, 4]``, ``generate.n = [4, 6]``), swept as ``stages.S-T`` / ``generate.n``.
 
@@ -45,6 +54,7 @@ import copy
 import hashlib
 import itertools
 import json
+import math
 import os
 import tomllib
 from dataclasses import dataclass, field, replace
@@ -54,7 +64,8 @@ from typing import Any, Iterable
 from planner.errors import BatchError
 from planner.roadmap_schema import describe
 
-from mission.batch.schema import (ACTIONS, DEFAULT_RUNS, GENERATE_KINDS, JOB_KEYS, NOT_IN_DEFAULTS,
+from mission.batch.schema import (ACTIONS, DEFAULT_RUNS, GENERATE_KINDS, JOB_KEYS, MAX_JOBS,
+                                  NOT_IN_DEFAULTS,
                            ONLY_FOR, TOP_KEYS, assign, check_job, check_keys, check_value,
                            show, sweep_axes)
 
@@ -181,6 +192,7 @@ def parse_batch(data: dict, *, path: str | os.PathLike | None = None,
         for k, v in table.items():
             if k != "sweep":
                 check_value(k, v, err)
+        sweep_axes(table.get("sweep"), err)  # its values checked before they are copied
         merged = _merge_defaults(defaults, table)
         axes = sweep_axes(merged.pop("sweep", None), err)
         repeat = merged.pop("repeat", 1)
@@ -189,6 +201,10 @@ def parse_batch(data: dict, *, path: str | os.PathLike | None = None,
         merged.setdefault("seed", 0)
         if name is None:
             name = _default_name(merged, axes)
+        size = math.prod(len(a[2]) for a in axes) * repeat
+        if len(jobs) + size > MAX_JOBS:
+            raise err(f"expands to {len(jobs) + size} jobs (sweep points x repeat, with the "
+                      f"tables before it); at most {MAX_JOBS}", "repeat" if not axes else "sweep")
         for combo in itertools.product(*[a[2] for a in axes]):
             action, params, sweep = _sweep_point(merged, axes, combo, connect, err)
             for p, full in _repeats(name, params, sweep, repeat):
@@ -265,6 +281,9 @@ def _sweep_point(merged: dict, axes: list, combo: tuple, connect: str | None,
             params.pop(k, None)
     if action == "fly" and connect is not None:
         params["connect"] = connect
+    for k in ("costs", "stage_cost_from"):   # like the CLI's -o / --stage-cost-from: from cwd
+        if k in params:
+            params[k] = os.path.abspath(params[k])
     if action == "simulate":
         params.setdefault("runs", DEFAULT_RUNS)
     sweep = {a[0]: v for a, v in zip(axes, combo)}
@@ -323,6 +342,10 @@ def load_batch(path: str | os.PathLike, *, connect: str | None = None) -> tuple[
                          path=name) from None
     except tomllib.TOMLDecodeError as exc:
         raise BatchError(f"invalid TOML: {' '.join(str(exc).split())}", path=name) from None
+    except RecursionError:
+        raise BatchError("invalid TOML: nested too deeply", path=name) from None
+    except ValueError as exc:  # an integer of more than 4300 digits (int() refuses it)
+        raise BatchError(f"invalid TOML: {' '.join(str(exc).split()[:8])}", path=name) from None
     return parse_batch(data, path=name, base_dir=os.path.dirname(name) or ".", connect=connect)
 
 

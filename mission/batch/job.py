@@ -69,6 +69,10 @@ def job_roadmap(job):
     else:
         src = job.roadmap_path()
         data = load_roadmap(src).to_dict()
+    if "stage_cost_from" in p:     # a calibrate job's costs.json: the edges without their own
+        from planner.calibrate import load_costs
+
+        data["stage_cost"] = load_costs(_job_file(job, p["stage_cost_from"])).tolist()
     S = _stage_cost(job, data)
     if S is not None:
         data["stage_cost"] = S
@@ -80,6 +84,36 @@ def job_roadmap(job):
     if "stages" in p:
         _apply_stages(job, data, p["stages"])
     return roadmap_from_dict(data, path=src)
+
+
+def _job_file(job, name: str) -> str:
+    """A file named in the job (``costs``, ``stage_cost_from``: absolute once the batch is read,
+    :mod:`mission.batch.files`; else from the current folder)."""
+    return os.path.abspath(name)
+
+
+def _calibrate(job) -> dict[str, Any]:
+    """A calibrate job (:mod:`mission.flight.calibrate`): fly the leg / the roadmap's edges in
+    the four stage conditions, fit S, write ``costs`` (atomically); the row has S and its CI."""
+    from mission.flight.calibrate import calibration_flights, costs_document, write_json_atomic
+
+    p = job.params
+    target = p["leg"] if "leg" in p else job_roadmap(job)
+    flights = calibration_flights(
+        target, countermeasure=p.get("countermeasure", "relay"), attack=p.get("physical_attack"),
+        runs=p.get("runs", 5), seed=p["seed"], connect=p.get("connect"), speedup=p.get("speedup"),
+        glitch_offset=tuple(p.get("glitch_offset", (30.0, 30.0))),
+        vehicle_options=p.get("vehicle"))
+    cal = flights.fit(p.get("weights"))
+    path = _job_file(job, p["costs"])
+    write_json_atomic(path, costs_document(cal, flights))
+    half = (cal.high - cal.low) / 2
+    out: dict[str, Any] = {"stage_cost": cal.stage_cost.tolist(), "costs": path,
+                           "detection_latency": cal.detection_latency_s,
+                           "stage_seconds": cal.stage_time_s, "flown_stages": len(flights.samples)}
+    for (i, j), cell in zip(((0, 0), (0, 1), (1, 0), (1, 1)), ("D_A", "D_NA", "ND_A", "ND_NA")):
+        out[f"S_{cell}"], out[f"ci_{cell}"] = float(cal.stage_cost[i, j]), float(half[i, j])
+    return out
 
 
 def _stage_cost(job, data: dict):
@@ -217,6 +251,10 @@ def _fly(job, roadmap, route, rrd: str | None) -> dict[str, Any]:
     extra = dict(attack_edge=_edge_pair(p), attack_policy=p.get("attack_policy"),
                  physical_attack=p.get("physical_attack"))
     kwargs.update({k: v for k, v in extra.items() if v is not None})
+    kwargs.update({k: p[j] for k, j in (("countermeasure", "countermeasure"),
+                                        ("vehicle_options", "vehicle")) if j in p})
+    if "glitch_offset" in p:
+        kwargs["glitch_offset"] = tuple(p["glitch_offset"])
     kwargs["route"] = route  # fly the route this job solved (same solver, no second solve)
     res = fly(roadmap, **kwargs)
     d = res.to_dict() if hasattr(res, "to_dict") else dict(res)
@@ -230,6 +268,12 @@ def _fly(job, roadmap, route, rrd: str | None) -> dict[str, Any]:
         v = d.get(k)
         if v is None or isinstance(v, (int, float, str, bool)):
             out[f"fly_{k}"] = v
+    if "stage_cost_from" in p:       # the measured cost, in the calibration's cost model
+        from mission.flight.calibrate import flight_cost
+        from planner.calibrate import read_costs
+
+        weights = read_costs(_job_file(job, p["stage_cost_from"])).get("weights")
+        out["measured_cost"] = flight_cost(res, weights)
     return out
 
 
@@ -248,6 +292,8 @@ def execute_job(job, rrd_dir: str | None = None) -> dict[str, Any]:
     from planner.route import solve
 
     p = job.params
+    if job.action == "calibrate":
+        return {k: _plain(v) for k, v in _calibrate(job).items()}
     roadmap = job_roadmap(job)
     out: dict[str, Any] = {"roadmap_name": roadmap.name, "n_nodes": roadmap.n_nodes,
                            "n_edges": roadmap.n_edges, **game_columns(roadmap)}

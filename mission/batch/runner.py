@@ -95,8 +95,15 @@ class BatchInterrupted(KeyboardInterrupt):
 
 
 def _exclusive(job: Job):
-    """Jobs sharing a group run one at a time (fly jobs on the same vehicle)."""
-    return ("fly", job.params.get("connect")) if job.action == "fly" else None
+    """Jobs sharing a group run one at a time (fly and calibrate jobs on the same vehicle)."""
+    return ("fly", job.params.get("connect")) if job.action in ("fly", "calibrate") else None
+
+
+def _phases(todo: list[Job]) -> list[list[Job]]:
+    """calibrate jobs first, all of them done before the rest start: the later jobs read the
+    costs.json they write (``stage_cost_from``)."""
+    first = [j for j in todo if j.action == "calibrate"]
+    return [ph for ph in (first, [j for j in todo if j.action != "calibrate"]) if ph]
 
 
 def _sigterm_as_interrupt():
@@ -181,12 +188,13 @@ def run_batch(path_or_jobs: Any, *, out: str | os.PathLike | None = None,
 
     try:
         if n_workers == 0 and engine == "processes":
-            for job in todo:
+            for job in (j for ph in _phases(todo) for j in ph):
                 finish(job, run_job(job, rrd_dir, runner))
         elif todo:
             pool = (_Dask(n_workers or 1, scheduler) if engine == "dask"
                     else _Processes(min(n_workers, len(todo))))
-            _schedule(pool, todo, rrd_dir, runner, finish)
+            for phase in _phases(todo):
+                _schedule(pool, phase, rrd_dir, runner, finish)
     except KeyboardInterrupt:
         interrupted = True
     finally:

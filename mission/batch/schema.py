@@ -11,7 +11,7 @@ import json
 import math
 
 from planner.errors import RoadmapError
-from planner.roadmap_schema import STOP_MODES, describe, fmt, parse_stage_cost
+from planner.roadmap_schema import MAX_INT, MAX_STAGES, STOP_MODES, describe, fmt, parse_stage_cost
 
 from mission.flight.attacker import ATTACK_POLICIES
 from planner import SOLVERS
@@ -21,23 +21,41 @@ __all__ = ["ACTIONS", "GENERATE_KINDS", "ACCOUNTINGS", "DEFAULT_RUNS", "JOB_KEYS
            "GENERATE_KEYS", "Bad", "check_value", "check_keys", "check_job", "sweep_axes",
            "assign", "show"]
 
-ACTIONS = ("plan", "simulate", "fly")
+ACTIONS = ("plan", "simulate", "fly", "calibrate")
 GENERATE_KINDS = ("sparse", "complete", "geometric")
 ACCOUNTINGS = ("paper", "field")
 DEFAULT_RUNS = 10_000
 """Sorties of a simulate job without ``runs``."""
+MAX_JOBS = 100_000
+"""Largest expanded batch (sweep points x repeats, all tables): ~3 s to expand, one row each."""
+MAX_RUNS = 100_000_000
+"""Largest ``runs`` of a simulate job: the Monte Carlo keeps ~24 bytes per sortie (2.4 GB)."""
+MAX_NODES = 10_000_000
+"""Largest generated roadmap (``generate.n``); a complete DAG has n(n-1)/2 edges, so
+``kind = "complete"`` stops at :data:`MAX_COMPLETE_N`."""
+MAX_COMPLETE_N = 4_000
+MAX_SPEEDUP = 1e6
+"""Largest ``speedup`` of the embedded vehicle (sim time / wall time)."""
 JOB_KEYS = ("name", "action", "roadmap", "generate", "seed", "runs", "repeat", "sweep",
             "stage_cost", "r1", "r2", "s11", "stages", "detections", "attack_budget", "stop",
             "solver", "track", "accounting", "connect", "speedup", "attacker_seed",
-            "attack_edge", "attack_policy", "physical_attack")
+            "attack_edge", "attack_policy", "physical_attack", "leg", "countermeasure",
+            "weights", "vehicle", "costs", "stage_cost_from", "glitch_offset")
 TOP_KEYS = ("name", "description", "defaults", "job")
 GENERATE_KEYS = ("kind", "n", "degree", "k", "stage_scale", "stage_length", "side", "seed")
 NOT_IN_DEFAULTS = ("name", "sweep")
 NOT_SWEPT = ("name", "sweep", "repeat")
 #: keys that matter only to some actions (dropped from the others' parameters and job key)
-ONLY_FOR = {"runs": ("simulate",), "accounting": ("simulate",), "connect": ("fly",),
-            "speedup": ("fly",), "attacker_seed": ("fly",), "attack_edge": ("simulate", "fly"),
-            "attack_policy": ("simulate", "fly"), "physical_attack": ("fly",)}
+ONLY_FOR = {"runs": ("simulate", "calibrate"), "accounting": ("simulate",),
+            "connect": ("fly", "calibrate"), "speedup": ("fly", "calibrate"),
+            "attacker_seed": ("fly",), "attack_edge": ("simulate", "fly"),
+            "attack_policy": ("simulate", "fly"), "physical_attack": ("fly", "calibrate"),
+            # calibrate (mission.flight.calibrate): its leg, model weights and costs.json;
+            # later jobs read the costs.json with stage_cost_from (both relative to the file)
+            "leg": ("calibrate",), "weights": ("calibrate",), "costs": ("calibrate",),
+            "countermeasure": ("fly", "calibrate"), "vehicle": ("fly", "calibrate"),
+            "glitch_offset": ("fly", "calibrate"), "stage_cost_from": ("plan", "simulate", "fly")}
+COUNTERMEASURE_NAMES = ("relay", "gnss-crosscheck")
 
 
 class Bad(Exception):
@@ -46,19 +64,29 @@ class Bad(Exception):
 
 # --- values ---------------------------------------------------------------------------------
 
-def _int(v, minimum: int = 0) -> int:
+def _int(v, minimum: int = 0, maximum: int = MAX_INT) -> int:
     if type(v) is not int:
         raise Bad(f"must be an integer, got {describe(v)}")
     if v < minimum:
-        raise Bad(f"must be >= {minimum}, got {v}")
+        raise Bad(f"must be >= {minimum}, got {fmt(v)}")
+    if v > maximum:
+        raise Bad(f"must be <= {maximum}, got {fmt(v)}")
     return v
 
 
-def _num(v, *, positive: bool = False) -> float:
-    if type(v) not in (int, float) or not math.isfinite(v):
+def _num(v, *, positive: bool = False, maximum: float = math.inf) -> float:
+    if type(v) not in (int, float):
+        raise Bad(f"must be a finite number, got {describe(v)}")
+    try:
+        finite = math.isfinite(v)
+    except OverflowError:  # an integer beyond float range
+        finite = False
+    if not finite:
         raise Bad(f"must be a finite number, got {describe(v)}")
     if positive and not v > 0:
         raise Bad(f"must be positive, got {fmt(v)}")
+    if v > maximum:
+        raise Bad(f"must be <= {maximum:g}, got {fmt(v)}")
     return v
 
 
@@ -100,14 +128,14 @@ def _stages(v):
             if not label.strip():
                 raise Bad("edge labels must be 'u-v' (or '*')")
             try:
-                _int(k, 1)
+                _int(k, 1, MAX_STAGES)
             except Bad as bad:
                 raise Bad(f"{label!r}: {bad}") from None
         return v
     if type(v) is not int:
         raise Bad(f"must be a positive integer or a table of them by edge 'u-v', got "
                    f"{describe(v)}")
-    return _int(v, 1)
+    return _int(v, 1, MAX_STAGES)
 
 
 def _track(v):
@@ -119,14 +147,16 @@ def _track(v):
 def _degree(v):
     if type(v) is not list or len(v) != 2 or any(type(d) is not int for d in v):
         raise Bad(f"must be [lo, hi] (integers), got {describe(v)}")
+    if v[1] > MAX_NODES:
+        raise Bad(f"must be [lo, hi] with hi <= {MAX_NODES}, got {fmt(v)}")
     if not 2 <= v[0] <= v[1]:
         raise Bad(f"needs 2 <= lo <= hi, got {fmt(v)}")
     return v
 
 
 _GENERATE_CHECKS = {
-    "kind": _choice(GENERATE_KINDS), "n": lambda v: _int(v, 2), "degree": _degree,
-    "k": lambda v: _int(v, 1), "stage_scale": lambda v: _num(v, positive=True),
+    "kind": _choice(GENERATE_KINDS), "n": lambda v: _int(v, 2, MAX_NODES), "degree": _degree,
+    "k": lambda v: _int(v, 1, MAX_NODES), "stage_scale": lambda v: _num(v, positive=True),
     "stage_length": lambda v: _num(v, positive=True), "side": lambda v: _num(v, positive=True),
     "seed": _int}
 
@@ -144,16 +174,44 @@ def _generate(v):
     return v
 
 
+def _weights(v):
+    if type(v) is not dict or not v:
+        raise Bad(f"must be a table {{time_s = 1, energy = 0.01, ...}}, got {describe(v)}")
+    from planner.calibrate import _weights as model_weights
+
+    try:
+        model_weights({k: (float(x) if type(x) in (int, float) else x) for k, x in v.items()})
+    except RoadmapError as err:
+        raise Bad(f"{err.field}: {err.problem}" if err.field else err.problem) from None
+    return v
+
+
+def _table(v):
+    if type(v) is not dict:
+        raise Bad(f"must be a table of embedded vehicle options, got {describe(v)}")
+    return v
+
+
+def _offset(v):
+    if type(v) is not list or len(v) != 2 or any(type(x) not in (int, float) for x in v):
+        raise Bad(f"must be [north, east] in metres, got {describe(v)}")
+    return [_num(x) for x in v]
+
+
 _CHECKS = {
     "name": _str, "action": _choice(ACTIONS), "roadmap": _str, "generate": _generate,
-    "seed": _int, "runs": lambda v: _int(v, 1), "repeat": lambda v: _int(v, 1),
+    "seed": _int, "runs": lambda v: _int(v, 1, MAX_RUNS),
+    "repeat": lambda v: _int(v, 1, MAX_JOBS),
     "stage_cost": _stage_cost, "r1": _num, "r2": _num, "s11": lambda v: _num(v, positive=True),
-    "stages": _stages, "detections": lambda v: _int(v, 1),
+    "stages": _stages, "detections": lambda v: _int(v, 1, MAX_STAGES),
     "attack_budget": lambda v: _int(v, 1), "stop": _choice(STOP_MODES),
     "solver": _choice(SOLVERS), "track": _track, "accounting": _choice(ACCOUNTINGS),
-    "connect": _str, "speedup": lambda v: _num(v, positive=True), "attacker_seed": _int,
+    "connect": _str, "speedup": lambda v: _num(v, positive=True, maximum=MAX_SPEEDUP), "attacker_seed": _int,
     "attack_edge": _edge, "attack_policy": _choice(ATTACK_POLICIES),
-    "physical_attack": _choice(PHYSICAL_ATTACKS)}
+    "physical_attack": _choice(PHYSICAL_ATTACKS),
+    "leg": lambda v: _num(v, positive=True), "countermeasure": _choice(COUNTERMEASURE_NAMES),
+    "weights": _weights, "vehicle": _table, "costs": _str, "stage_cost_from": _str,
+    "glitch_offset": _offset}
 
 
 def check_keys(table: dict, allowed, err, where: str = "") -> None:
@@ -183,7 +241,8 @@ def sweep_axes(sweep, err) -> list[tuple[str, tuple, list]]:
                 if key == "generate" and sub not in GENERATE_KEYS:
                     raise err(f"unknown key; allowed: {', '.join(GENERATE_KEYS)}",
                               f"sweep.generate.{sub}")
-                check = _GENERATE_CHECKS[sub] if key == "generate" else (lambda v: _int(v, 1))
+                check = (_GENERATE_CHECKS[sub] if key == "generate"
+                         else (lambda v: _int(v, 1, MAX_STAGES)))
                 axes.append((f"{key}.{sub}", (key, sub), _values(vals, check, err,
                                                                   f"sweep.{key}.{sub}")))
         else:
@@ -228,12 +287,25 @@ def show(v) -> str:
 
 def check_job(p: dict, err) -> None:
     """Cross-key checks on one resolved job (after sweeps)."""
+    if p.get("action") == "calibrate":
+        if "costs" not in p:
+            raise err("missing (the costs.json a calibrate job writes)", "costs")
+        if "leg" in p:
+            if "roadmap" in p or "generate" in p:
+                raise err("give either leg or roadmap, not both", "leg")
+            return
+    if "stage_cost_from" in p and ({"stage_cost", "r1", "r2", "s11"} & p.keys()):
+        raise err("give either stage_cost_from or stage_cost / r1, r2, s11, not both",
+                  "stage_cost_from")
     if ("roadmap" in p) == ("generate" in p):
         raise err("missing (give roadmap = FILE or generate = {kind = ..., n = ...})"
                   if "roadmap" not in p else "give either roadmap or generate, not both",
                   "roadmap")
     if "stage_cost" in p and {"r1", "r2", "s11"} & p.keys():
         raise err("give either stage_cost or r1/r2/s11, not both", "stage_cost")
+    for r in ("r1", "r2"):
+        if "s11" in p and r in p and not math.isfinite(p["s11"] * p[r]):
+            raise err(f"s11 * {r} = {fmt(p['s11'] * p[r])} is not a finite stage cost", r)
     g = p.get("generate")
     if g is not None:
         kind = g.get("kind")
@@ -247,6 +319,12 @@ def check_job(p: dict, err) -> None:
             raise err("only for kind 'geometric'", "generate.k")
         if kind == "sparse" and g["n"] < 3:
             raise err(f"must be >= 3 for kind 'sparse', got {g['n']}", "generate.n")
+        if kind == "complete" and g["n"] > MAX_COMPLETE_N:
+            raise err(f"must be <= {MAX_COMPLETE_N} for kind 'complete' (n(n-1)/2 edges), got "
+                      f"{g['n']}", "generate.n")
+        if kind == "sparse" and "degree" in g and g["degree"][1] > max(3, g["n"] - 1):
+            raise err(f"hi must be <= n - 1 = {g['n'] - 1} (a vertex has n - 1 neighbours), got "
+                      f"{g['degree'][1]}", "generate.degree")
         if kind == "geometric" and not g.get("k", 4) < g["n"]:
             raise err(f"must be < n = {g['n']}, got {g.get('k', 4)}", "generate.k")
 

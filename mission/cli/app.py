@@ -24,7 +24,7 @@ from typing import Sequence
 from planner.errors import SecureRouteError
 
 COMMAND_MODULES = ("mission.cli.plan", "mission.cli.link", "mission.cli.fly", "mission.cli.batch",
-                   "mission.cli.replay")
+                   "mission.cli.replay", "mission.cli.roadmap", "mission.cli.calibrate")
 
 
 #: command -> the module that registers it: a command builds only its own module's parser, so
@@ -33,7 +33,8 @@ COMMANDS = {"plan": "mission.cli.plan", "edge-game": "mission.cli.plan",
             "upload": "mission.cli.link", "download": "mission.cli.link",
             "export": "mission.cli.link", "sim": "mission.cli.link", "fly": "mission.cli.fly",
             "simulate": "mission.cli.fly", "batch": "mission.cli.batch", "plot": "mission.cli.batch",
-            "replay": "mission.cli.replay"}
+            "replay": "mission.cli.replay", "roadmap": "mission.cli.roadmap",
+            "calibrate": "mission.cli.calibrate"}
 
 
 def _command_of(argv: Sequence[str]) -> str | None:

@@ -17,8 +17,14 @@ from typing import Any
 from planner import SOLVERS
 from planner.errors import MissionError
 
+from mission.flight.options import MAX_RUNS, MAX_SPEEDUP
+
 __all__ = ["register", "run_fly", "run_simulate", "render_flight", "render_simulation",
-           "PrintObserver"]
+           "PrintObserver", "COUNTERMEASURE_NAMES"]
+
+#: ``--countermeasure`` choices: the names of mission.flight.countermeasures.COUNTERMEASURES
+#: (spelt out so that building the parser loads no flight code; a test checks they agree)
+COUNTERMEASURE_NAMES = ("relay", "gnss-crosscheck")
 
 
 def _edge_arg(text: str) -> tuple[str, str]:
@@ -76,6 +82,11 @@ def _register_fly(sub: argparse._SubParsersAction) -> None:
     f.add_argument("--physical-attack", choices=("gps-glitch",), default=None,
                    help="make attacks physical on ArduPilot SITL: a GPS glitch "
                    "(SIM_GPS1_GLTCH_X/Y) while attacked; off by default")
+    f.add_argument("--countermeasure", choices=COUNTERMEASURE_NAMES, default="relay",
+                   help="how defend and detection work: relay (default; the detection is "
+                   "reported at once by the vehicle or the attacker) or gnss-crosscheck (GPS_RAW_INT "
+                   "vs GPS2_RAW / the EKF, detected after a dwell, then the autopilot switched to "
+                   "the healthy receiver; makes attacks a gps-glitch)")
     f.add_argument("--glitch-offset", default="30,30", metavar="N,E",
                    help="GPS glitch in metres north,east (default 30,30)")
     f.add_argument("--actuator", default=None, metavar="SPEC",
@@ -89,7 +100,28 @@ def _register_fly(sub: argparse._SubParsersAction) -> None:
                    help="personality of the embedded vehicle")
     f.add_argument("--solver", choices=SOLVERS, default="auto", help="meta-game solver")
     f.add_argument("--timeout", type=float, default=None, help="give up the flight after S seconds")
+    f.add_argument("--no-fence", action="store_true",
+                   help="do not upload the roadmap world's geofence and rally points")
+    f.add_argument("--defend-policy", choices=("equilibrium", "always", "never"), default=None,
+                   help="the defender's per-stage play: the equilibrium y_k* (default) or a fixed "
+                   "policy (calibration flights force the stage condition with it)")
+    _costs_arg(f)
     f.set_defaults(handler=run_fly, _parser=f)
+
+
+def _costs_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--stage-cost-from", metavar="COSTS", default=None,
+                   help="costs.json of secure-route calibrate: its measured stage_cost replaces "
+                   "the roadmap's for the edges without their own")
+
+
+def _roadmap(args: argparse.Namespace) -> Any:
+    """ROADMAP as given, or loaded with ``--stage-cost-from``'s stage cost."""
+    if getattr(args, "stage_cost_from", None) is None:
+        return args.roadmap
+    from planner.calibrate import load_costs, with_stage_cost
+
+    return with_stage_cost(args.roadmap, load_costs(args.stage_cost_from))
 
 
 def _register_simulate(sub: argparse._SubParsersAction) -> None:
@@ -111,6 +143,7 @@ def _register_simulate(sub: argparse._SubParsersAction) -> None:
                    help="write a rerun recording (plan, cost histogram, per-edge costs)")
     s.add_argument("--spawn", action="store_true", help="open the rerun viewer live")
     s.add_argument("--json", action="store_true", help="print one JSON object")
+    _costs_arg(s)
     s.set_defaults(handler=run_simulate)
 
 
@@ -121,7 +154,8 @@ class PrintObserver:
     _SHOW = {"ATTACK", "DETECTED", "STOP", "MISSED", "LINK_LOST", "LINK_RESTORED", "RECONNECTED",
              "COMMAND_FAILED", "UPLOADED", "MISSION_START", "INTERRUPTED", "INCOMPLETE",
              "PHYSICAL_ATTACK", "UNCONFIRMED", "STREAM_WARNING", "OUTPUT_CONFIGURED",
-             "OUTPUT_RESTORE_FAILED"}
+             "OUTPUT_RESTORE_FAILED", "COUNTERMEASURE", "MITIGATED", "MITIGATION_FAILED",
+             "COUNTERMEASURE_RESTORE_FAILED"}
 
     def __init__(self, stream: Any = None):
         self.stream = stream or sys.stdout
@@ -146,6 +180,8 @@ class PrintObserver:
         extra = f" [{d.note}]" if d.note else ""
         if d.confirmed and math.isfinite(d.switch_latency):
             extra = f", output reported after {1000 * d.switch_latency:.0f} ms" + extra
+        if d.detected and math.isfinite(getattr(d, "detection_latency", math.nan)):
+            extra = f", detected after {d.detection_latency:.2f} s" + extra
         self._print(f"  stage {u}-{v} {d.stage}: P(defend) {d.defend_probability:.3f} draw "
                     f"{d.draw:.3f} -> {what:<7} {d.command or '-'} {d.ack or ''}; attack "
                     f"{'yes' if d.attack else 'no'}, detected {'yes' if d.detected else 'no'}, "
@@ -188,6 +224,11 @@ def render_flight(r: Any) -> str:
              f"  seeds: --seed {r.seed}" + (f" --attacker-seed {r.attacker_seed}"
                                            if r.attacker_seed is not None else "")]
     lines.append("  " + switch_summary(r.stages))
+    if getattr(r, "countermeasure", "relay") != "relay":     # a measured detection
+        lat = [d.detection_latency for d in r.stages if d.detected and math.isfinite(d.detection_latency)]
+        lines.append(f"  countermeasure {r.countermeasure}: {len(lat)} detection(s) measured"
+                     + (f", latency {min(lat):.2f}-{max(lat):.2f} s" if lat else "")
+                     + f", {len(r.countermeasure_changes)} parameter write(s) incl. restores")
     for (u, v), c in zip(r._edge_nodes(), r.edge_costs):
         lines.append(f"  edge {u}-{v}: cost {c:g}")
     if r.missed:
@@ -205,19 +246,24 @@ def run_fly(args: argparse.Namespace) -> int:
     int
         0 completed, 1 not completed (the record is still printed), 130 Ctrl-C.
     """
-    from mission.flight.fly import FlightInterrupted, fly
+    from mission.flight.fly import FlightInterrupted, FlightOptions, Sortie
+
+    def fly(roadmap: Any, **kw: Any) -> Any:  # --no-fence: the sortie skips the world's fence
+        return Sortie(roadmap, FlightOptions.from_kwargs(**kw), fence=not getattr(args, "no_fence", False)).run()
 
     _check_fly_args(args)
     observer, route, recorder = _fly_observers(args)
     try:
-        result = fly(route.roadmap if route is not None else args.roadmap, connect=args.connect,
+        result = fly(route.roadmap if route is not None else _roadmap(args), connect=args.connect,
                      seed=args.seed, attacker_seed=args.attacker_seed, speedup=args.speedup,
                      tlog=args.tlog, observer=observer, bake=args.bake, end=args.end,
                      signing_key=args.signing_key, backend=args.backend,
                      attack_edge=args.attack_edge, attack_policy=args.attack_policy,
                      physical_attack=args.physical_attack, glitch_offset=args.glitch_offset,
                      actuator=args.actuator, autopilot=args.autopilot, solver=args.solver,
-                     timeout=args.timeout, route=route, configure_output=args.configure_output)
+                     timeout=args.timeout, route=route, configure_output=args.configure_output,
+                     countermeasure=args.countermeasure,
+                     defend_policy=getattr(args, "defend_policy", None))
     except FlightInterrupted as exc:
         if recorder is not None:
             recorder.close()
@@ -254,8 +300,8 @@ def _check_fly_args(args: argparse.Namespace) -> None:
             parser.error("--speedup applies to the embedded vehicle only (no --connect)")
     if args.configure_output is not None and args.configure_output < 1:
         parser.error(f"--configure-output must be an output channel >= 1, got {args.configure_output}")
-    if args.speedup is not None and not args.speedup > 0:
-        parser.error(f"--speedup must be > 0, got {args.speedup}")
+    if args.speedup is not None and not 0 < args.speedup <= MAX_SPEEDUP:
+        parser.error(f"--speedup must be in (0, {MAX_SPEEDUP:g}], got {args.speedup}")
 
 
 def _fly_observers(args: argparse.Namespace) -> tuple[Any, Any, Any]:
@@ -270,7 +316,8 @@ def _fly_observers(args: argparse.Namespace) -> tuple[Any, Any, Any]:
         from planner.route import solve
         from replay.flight import FlightRecorder
 
-        route = solve(load_roadmap(args.roadmap), solver=args.solver)
+        rm = _roadmap(args)
+        route = solve(rm if not isinstance(rm, str) else load_roadmap(rm), solver=args.solver)
         recorder = FlightRecorder(route, rrd=args.rrd, spawn=args.spawn)
         observers.append(recorder)
     from mission.flight.records import Fanout
@@ -312,10 +359,11 @@ def run_simulate(args: argparse.Namespace) -> int:
     from mission.flight.fly import attacker_model
     from mission.flight.simulate import simulate
 
-    if args.runs < 1:
-        raise MissionError(f"--runs must be >= 1, got {args.runs}")
-    roadmap = load_roadmap(args.roadmap)
-    route = solve(roadmap, solver=args.solver)
+    if not 1 <= args.runs <= MAX_RUNS:
+        raise MissionError(f"--runs must be in [1, {MAX_RUNS}], got {args.runs}")
+    roadmap = _roadmap(args)
+    route = solve(load_roadmap(roadmap) if isinstance(roadmap, str) else roadmap,
+                  solver=args.solver)
     # the attacker's seed as mission.flight.simulate.simulate derives it (second child of SeedSequence(seed))
     ss_att = np.random.SeedSequence(args.seed).spawn(2)[1]
     attacker = attacker_model(route, args.attack_edge, args.attack_policy, ss_att)

@@ -4,7 +4,8 @@
 ``fly --seed``), builds the stage-by-stage mission for the vehicle's autopilot (ArduPilot: home as
 item 0; PX4: no home item), uploads it with the MAVLink mission protocol and verifies it by
 download. With no ``--connect`` it starts the embedded vehicle on a free loopback port for the
-upload (a dry run of the whole link).
+upload (a dry run of the whole link). A roadmap with a ``world`` also gets its geofence and rally
+points (mission types 1 and 2, verified by download; ``--no-fence`` skips them).
 """
 
 from __future__ import annotations
@@ -50,6 +51,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     up.add_argument("--item-timeout", type=float, default=0.25, help="per-item timeout (s)")
     up.add_argument("--retries", type=int, default=5, help="re-sends before giving up")
     up.add_argument("--json", action="store_true", help="print one JSON object")
+    up.add_argument("--no-fence", action="store_true",
+                    help="do not upload the roadmap world's geofence and rally points")
     up.set_defaults(handler=run_upload)
 
     down = sub.add_parser("download", help="read the vehicle's mission",
@@ -139,10 +142,10 @@ def run_upload(args) -> int:
                               signing_key=key, boot_seconds=0.0).start()
             url = vehicle.mavsdk_url if args.backend == "mavsdk" else vehicle.connect_url
         if args.backend == "mavsdk":
-            res, autopilot = _upload_mavsdk(args, url, key, roadmap, sample, baked)
+            res, autopilot, fence = _upload_mavsdk(args, url, key, roadmap, sample, baked)
         else:
-            res, autopilot = _upload_pymavlink(args, url, key, vehicle is not None, roadmap,
-                                               sample, baked)
+            res, autopilot, fence = _upload_pymavlink(args, url, key, vehicle is not None, roadmap,
+                                                      sample, baked)
     finally:
         if vehicle is not None:
             vehicle.stop()
@@ -151,6 +154,8 @@ def run_upload(args) -> int:
            "seed": seed, "backend": res.backend, "transfer_seconds": float(res.seconds),
            "retries": int(res.retries), "message": res.message, "baked": bool(baked),
            "connect": args.connect or "embedded vehicle", "value": route.value}
+    if fence is not None:
+        out.update(fence_items=fence.fence_items, rally_items=fence.rally_items)
     if args.json:
         print(json.dumps(_plain(out)))
     else:
@@ -159,6 +164,8 @@ def run_upload(args) -> int:
         print(f"uploaded {res.items} items to {out['connect']} ({out['autopilot']}, "
               f"{res.backend}) in {res.seconds:.3f} s: "
               f"{'verified' if res.verified else 'NOT verified'}; {res.message}")
+        if fence is not None:
+            print(f"then {fence.message}")
     return 0 if res.verified else 1
 
 
@@ -176,7 +183,8 @@ def _upload_mavsdk(args, url: str, key, roadmap, sample, baked):
                                ml.autopilot or AUTOPILOT_ARDUPILOT)
         res = transfer_mavsdk.upload(ml, mission, verify=True)
         autopilot = ml.autopilot
-    return res, autopilot
+        fence = _upload_fence(args, ml, roadmap, mission, res, uploader=transfer_mavsdk.upload)
+    return res, autopilot, fence
 
 
 def _upload_pymavlink(args, url: str, key, poke: bool, roadmap, sample, baked):
@@ -193,9 +201,29 @@ def _upload_pymavlink(args, url: str, key, poke: bool, roadmap, sample, baked):
                      retries=args.retries, verify=True,
                      progress=None if not args.json else False)
         autopilot = link.autopilot
+        fence = _upload_fence(args, link, roadmap, mission, res)
     finally:
         link.close()
-    return res, autopilot
+    return res, autopilot, fence
+
+
+def _upload_fence(args, link, roadmap, mission, res, uploader=None):
+    """The roadmap world's geofence and rally points after the mission (:func:`mission.link.fence.
+    upload_world`); None without a world or with ``--no-fence``. A failure names the mission as
+    uploaded (it stays on the vehicle)."""
+    from planner.errors import TransferError
+    from mission.link.fence import upload_world
+
+    if getattr(roadmap, "world", None) is None or args.no_fence:
+        return None
+    kw = {} if uploader is not None else dict(timeout=args.timeout, item_timeout=args.item_timeout,
+                                             retries=args.retries)
+    try:
+        return upload_world(link, roadmap.world, start=mission.home[:2], altitude=float(roadmap.altitude),
+                            uploader=uploader, **kw)
+    except TransferError as exc:
+        raise TransferError(f"mission uploaded ({res.items} items, verified; it stays on the vehicle), "
+                            f"but {exc}", result=exc.result, mission_type=exc.mission_type) from None
 
 def _write_items(items, path: Path, fmt: str | None, *, home_item: bool | None = None) -> str:
     from mission.link.files import write_plan, write_wpl

@@ -23,6 +23,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=None, help="draw the path to fly with this seed")
     p.add_argument("--rrd", metavar="FILE", default=None, help="write a rerun recording")
     p.add_argument("--spawn", action="store_true", help="open the rerun viewer live")
+    p.add_argument("--geojson", metavar="FILE", default=None,
+                   help="write the roadmap and the secure mixed route (edges styled by P(use), "
+                   "P(attack)) as GeoJSON")
+    p.add_argument("--stage-cost-from", metavar="COSTS", default=None,
+                   help="costs.json of secure-route calibrate: its measured stage_cost replaces "
+                   "the roadmap's for the edges without their own")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(handler=run_plan)
 
@@ -93,20 +99,35 @@ def _fmt_path(nodes) -> str:
     return " -> ".join(str(n) for n in nodes)
 
 
-def run_plan(args) -> int:
+def load_roadmap_with_costs(path, costs=None):
+    """The roadmap file, its top-level stage cost replaced by a ``costs.json``'s (when given;
+    :func:`planner.calibrate.with_stage_cost`)."""
     from planner.roadmap import load_roadmap
+
+    if costs is None:
+        return load_roadmap(path)
+    from planner.calibrate import load_costs, with_stage_cost
+
+    return with_stage_cost(path, load_costs(costs))
+
+
+def run_plan(args) -> int:
+    from planner.jsonio import write_json
     from planner.route import solve
 
-    roadmap = load_roadmap(args.roadmap)
+    roadmap = load_roadmap_with_costs(args.roadmap, getattr(args, "stage_cost_from", None))
     route = solve(roadmap, solver=args.solver, budget=args.budget)
     sample = route.sample(args.seed) if args.seed is not None else None
+    if getattr(args, "geojson", None):
+        from planner.world.export import export_geojson
+
+        export_geojson(roadmap, args.geojson, route=route)
     if args.rrd or args.spawn:
         from replay.recorder import record_plan
 
         record_plan(route, rrd=args.rrd, spawn=args.spawn, sample=sample)
     if args.json:
-        json.dump(route.to_dict(sample), sys.stdout)
-        sys.stdout.write("\n")
+        write_json(route.to_dict(sample))
         return 0
     print(render_plan(route, sample, args.seed))
     return 0

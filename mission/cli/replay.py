@@ -6,7 +6,8 @@ it holds (headless), ``--screenshot out.png [--time stage=3]`` renders a PNG.
 ``replay FLIGHT.tlog [--roadmap ROADMAP] -o FILE.rrd`` rebuilds the flight stage by stage from a
 MAVLink telemetry log (:func:`replay.tlog.tlog_to_flight`) and records it like ``fly --rrd``;
 ``--summary`` / ``--screenshot`` / ``--spawn`` then apply to that recording. Whether FILE is a
-recording or a telemetry log is read from its first bytes.
+recording or a telemetry log is read from its first bytes (a name ending in ``.rrd`` is always
+read as a recording, so an empty or damaged one is reported as such).
 
 Exit codes (mission/cli.py): 0 done; 2 unreadable, truncated or corrupt file, bad options;
 130 Ctrl-C.
@@ -112,7 +113,7 @@ def _run(args: argparse.Namespace) -> int:
     viewer = None
     results: dict[str, Any] = {"file": args.file}
     try:                                   # a viewer we started never outlives us
-        if not is_rrd(args.file):
+        if not is_rrd(args.file) and not args.file.lower().endswith(".rrd"):
             _check_tlog_options(parser, args)
             viewer = _tlog(args, results)
             rrd = args.output

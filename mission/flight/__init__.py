@@ -10,6 +10,8 @@
 - :mod:`~mission.flight.attacker`, :mod:`~mission.flight.live_attacker`,
   :mod:`~mission.flight.physical_attack`, :mod:`~mission.flight.edge_play`: attacker models;
 - :mod:`~mission.flight.simulate`: sorties without flying (vectorised Monte Carlo);
+- :mod:`~mission.flight.calibrate`: the stage-cost matrix S measured in flight
+  (``secure-route calibrate``);
 - :mod:`~mission.flight.records`: what a flight leaves behind (FlightResult, StageDecision,
   FlightEvent, the observer protocol), the record types :mod:`replay` reads.
 

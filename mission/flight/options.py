@@ -12,9 +12,14 @@ import os
 from dataclasses import dataclass, field, fields, replace
 from typing import Any, Callable
 
-__all__ = ["FlightOptions", "LinkOptions", "AttackOptions", "RecordingOptions", "TimingOptions",
+__all__ = ["MAX_SPEEDUP", "MAX_RUNS", "FlightOptions", "LinkOptions", "AttackOptions", "RecordingOptions", "TimingOptions",
            "EmbeddedOptions", "KEYWORDS"]
 
+
+#: the fastest simulated clock a vehicle accepts (a larger one is a typo, and overflows time fields)
+MAX_SPEEDUP = 1e6
+#: the most sorties one ``simulate`` / batch job runs
+MAX_RUNS = 100_000_000
 
 @dataclass(frozen=True)
 class LinkOptions:
@@ -84,7 +89,13 @@ class FlightOptions:
 
     ``seed``: the defender's seed (path, decisions; None draws one); ``solver`` / ``route``: the
     meta-game solver or an already solved route; ``bake``: decisions baked into the mission;
-    ``end``: "land" | "rtl" | "loiter"; ``actuator``: the countermeasure (``relay:0``, ...).
+    ``end``: "land" | "rtl" | "loiter"; ``actuator``: the countermeasure output (``relay:0``,
+    ...); ``countermeasure``: the countermeasure plugin's name ("relay", "gnss-crosscheck";
+    :mod:`mission.flight.countermeasures`) or an instance; ``fence``: upload the roadmap
+    world's geofence and rally points after the mission (``--no-fence``: False);
+    ``defend_policy``: None (the equilibrium y_k*) or a fixed "always" / "never" for every
+    stage (``--defend-policy``; calibration flights force the stage condition with it, and
+    the stopping state still switches off after the L-th detection).
     """
 
     seed: int | None = None
@@ -93,6 +104,9 @@ class FlightOptions:
     bake: bool = False
     end: str = "land"
     actuator: Any = None
+    countermeasure: Any = "relay"
+    fence: bool = True
+    defend_policy: str | None = None
     link: LinkOptions = field(default_factory=LinkOptions)
     attack: AttackOptions = field(default_factory=AttackOptions)
     recording: RecordingOptions = field(default_factory=RecordingOptions)

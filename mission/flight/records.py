@@ -83,6 +83,16 @@ class StageDecision:
         the stage (True), never did (False: flagged), or nothing reports the output (None).
     switch_latency : measured wall seconds from the stage's start (the decision) to the first
         report showing the commanded state; NaN when not confirmed.
+    attack_start, attack_end, detected_at : flight time (wall s, as ``t``) the attack began (the
+        physical glitch written, else the ATTACK report), ended and was detected; NaN if none.
+    detection_latency, undetected_seconds : vehicle seconds from the attack's start to its
+        detection (NaN if undetected) / that it ran undetected (0 without an attack).
+    cross_track, cross_track_mean : largest / mean horizontal distance (m) of the true position
+        (SIMSTATE where sent, else the estimate) from the planned leg during the stage.
+    position_error : largest horizontal true-vs-estimated distance (m); NaN without SIMSTATE.
+    duration, distance, climb, on_seconds : vehicle seconds of the stage, metres flown
+        horizontally, metres climbed, vehicle seconds the countermeasure was on (the cost
+        components measured by :mod:`mission.flight.countermeasures.measure`; NaN if unknown).
     """
 
     path_index: int
@@ -115,6 +125,18 @@ class StageDecision:
     note: str = ""
     confirmed: bool | None = None
     switch_latency: float = math.nan
+    attack_start: float = math.nan
+    attack_end: float = math.nan
+    detected_at: float = math.nan
+    detection_latency: float = math.nan
+    undetected_seconds: float = math.nan
+    cross_track: float = math.nan
+    cross_track_mean: float = math.nan
+    position_error: float = math.nan
+    duration: float = math.nan
+    distance: float = math.nan
+    climb: float = math.nan
+    on_seconds: float = math.nan
 
     @property
     def missed(self) -> bool:
@@ -136,7 +158,9 @@ class FlightEvent:
 
     ``kind``: UPLOADED, ARMED, TAKEOFF, MISSION_START, ATTACK, DETECTED, STOP (the edge-game is
     over after L detections), REACHED, MISSED, LINK_LOST, LINK_RESTORED, RECONNECTED,
-    COMMAND_FAILED, STATUSTEXT, DISARMED, COMPLETE, TIMEOUT, INTERRUPTED, OBSERVER_ERROR.
+    COMMAND_FAILED, STATUSTEXT, DISARMED, COMPLETE, TIMEOUT, INTERRUPTED, OBSERVER_ERROR,
+    FENCE_UPLOADED, FENCE_BREACH (the vehicle reported a new geofence breach: ArduPilot's
+    FENCE_STATUS / "Polygon fence breached", PX4's geofence text; :class:`mission.link.fence.BreachWatch`).
     ``path_index`` / ``stage`` locate it on the path when it concerns a stage.
     """
 
@@ -180,6 +204,10 @@ class FlightResult:
     vehicle_log : the embedded vehicle's actuator and event logs (``Vehicle.logs()``), or None.
     physical_attack : ``"gps-glitch"`` or None; physical_changes : its parameter writes
         (:class:`mission.flight.physical_attack.GlitchChange`).
+    countermeasure : the countermeasure's name (``relay``, ``gnss-crosscheck``);
+        countermeasure_changes : its parameter writes and restores
+        (:class:`mission.flight.countermeasures.base.ParamChange`); truth : (M, 3) array of
+        (t, lat, lon) true positions (SIMSTATE) when the countermeasure asked for them.
     """
 
     roadmap: str
@@ -217,6 +245,9 @@ class FlightResult:
     vehicle_log: dict | None = None
     physical_attack: str | None = None
     physical_changes: tuple = ()
+    countermeasure: str = "relay"
+    countermeasure_changes: tuple = ()
+    truth: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
 
     def to_dict(self, *, positions: bool = False, events: bool = True) -> dict:
         """The ``secure-route fly --json`` object.
@@ -257,11 +288,14 @@ class FlightResult:
             "message": self.message,
             "physical_attack": self.physical_attack,
             "physical_changes": [c.to_dict() for c in self.physical_changes],
+            "countermeasure": self.countermeasure,
+            "countermeasure_changes": [_plain(c.to_dict()) for c in self.countermeasure_changes],
         }
         if events:
             out["events"] = [e.to_dict() for e in self.events]
         if positions:
             out["positions"] = _plain(np.asarray(self.positions, dtype=float).tolist())
+            out["truth"] = _plain(np.asarray(self.truth, dtype=float).reshape(-1, 3).tolist())
         return out
 
     def _edge_nodes(self) -> list[tuple]:

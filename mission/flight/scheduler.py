@@ -83,6 +83,11 @@ class Scheduler(Switching, StageBook):
         GCS-side attacker of :meth:`mission.flight.live_attacker.FlightAttacker.stage_reports`)
     watch : a :class:`mission.link.output_watch.OutputWatch`: the vehicle's report of the output
         confirms each stage's switch (``StageDecision.confirmed``, ``switch_latency``)
+    countermeasure : a :class:`mission.flight.countermeasures.base.Countermeasure`: told of every
+        switch, fed its telemetry (its DETECTED reports count as the vehicle's) and asked for
+        each closing stage's measured cost components; None: none of that (as before)
+    defend_policy : None (y_k*, the equilibrium) or a fixed "always" / "never" (calibration
+        flights force the stage condition; :func:`mission.flight.stage_plan.decide`)
     """
 
     def __init__(self, link: Any, route: Any, mission: Any, *, rng: Any = None,
@@ -91,7 +96,8 @@ class Scheduler(Switching, StageBook):
                  command_retries: int = 3, silence: float = 2.0, release: bool = True,
                  reconnect: Callable[[], Any] | None = None, clock_rate: float = 1.0,
                  vehicle_events: Callable[[], list] | None = None,
-                 stage_hook: Callable[[Any, bool], list] | None = None, watch: Any = None):
+                 stage_hook: Callable[[Any, bool], list] | None = None, watch: Any = None,
+                 countermeasure: Any = None, defend_policy: str | None = None):
         self.route, self.mission, self.rm = route, mission, route.roadmap
         self.watch, self._closed_at, self._unconfirmed_flagged = watch, {}, False
         self._skip_n = 0   # .tlog records up to this one were handled by backfill()
@@ -135,6 +141,8 @@ class Scheduler(Switching, StageBook):
         self._latest_mc = -1
         self._next_reconnect = 0.0
         self.link, self._sub, self._rx = None, None, None
+        self.countermeasure = countermeasure
+        self.defend_policy = defend_policy
         self.attach(link)
 
     # ------------------------------------------------------------------ plumbing
@@ -146,7 +154,8 @@ class Scheduler(Switching, StageBook):
         self.link = link
         # the callback first: it has judged a message's silence before the loop can read it
         self._rx = link.subscribe(None, callback=self._on_any)
-        self._sub = link.subscribe(_TYPES)
+        cm = self.countermeasure
+        self._sub = link.subscribe(_TYPES | (cm.types if cm is not None else frozenset()))
         if self.watch is not None:
             self.watch.attach(link)
         self._last_rx = time.monotonic()
@@ -210,7 +219,8 @@ class Scheduler(Switching, StageBook):
             return
         p2, k2 = self.keys[idx + 1]
         game = self.route.edge_game(self.mission.edges[p2])
-        nxt = decide(game, k2, self.l[p2], self.u[(p2, k2)], stopped=self.stopped[p2])
+        nxt = decide(game, k2, self.l[p2], self.u[(p2, k2)], stopped=self.stopped[p2],
+                     policy=self.defend_policy)
         if nxt.defend:
             self.release_at = None
             return
@@ -306,6 +316,9 @@ class Scheduler(Switching, StageBook):
                 self._on_report(kind, seq)
         elif t == "HEARTBEAT":
             self._on_heartbeat(bool(m.base_mode & _ARMED))
+        if self.countermeasure is not None and t in self.countermeasure.types:
+            for kind, seq in self.countermeasure.feed(m, self):   # a measured detection
+                self._on_report(kind, seq)
 
     def _check_link(self) -> None:
         now = time.monotonic()

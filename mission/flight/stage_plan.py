@@ -22,8 +22,12 @@ import numpy as np
 from mission.flight.attacker import nominal_cell, sample_actions
 from mission.flight.edge_play import expected_edge_cost, stage_cost_of, stage_matrices
 
-__all__ = ["Decision", "stage_keys", "draw_uniforms", "decide", "bake_decisions", "stage_costs",
+__all__ = ["DEFEND_POLICIES", "Decision", "stage_keys", "draw_uniforms", "decide", "bake_decisions", "stage_costs",
            "flown_costs", "expected_field_cost"]
+
+
+#: the defender's per-stage policy: the equilibrium y_k* or a fixed one (``fly --defend-policy``)
+DEFEND_POLICIES = ("equilibrium", "always", "never")
 
 
 @dataclass(frozen=True)
@@ -50,7 +54,8 @@ def draw_uniforms(roadmap: Any, edges: Sequence[int],
     return {key: float(x) for key, x in zip(keys, u)}
 
 
-def decide(game: Any, stage: int, detections: int, u: float, *, stopped: bool = False) -> Decision:
+def decide(game: Any, stage: int, detections: int, u: float, *, stopped: bool = False,
+           policy: str | None = None) -> Decision:
     """The defender's action at ``stage`` with ``detections`` so far, chosen by the uniform ``u``.
 
     Parameters
@@ -59,6 +64,9 @@ def decide(game: Any, stage: int, detections: int, u: float, *, stopped: bool = 
     stage : k in 1..K; detections : l (clipped to L - 1)
     u : the stage's uniform (:func:`draw_uniforms`)
     stopped : the edge-game is over (L detections): never defend
+    policy : None / "equilibrium" (y_k*), or a fixed policy "always" / "never" (calibration
+        flights, :mod:`mission.flight.calibrate`: the stage condition is forced; the
+        stopping state still switches off)
 
     Returns
     -------
@@ -72,16 +80,19 @@ def decide(game: Any, stage: int, detections: int, u: float, *, stopped: bool = 
     m = Y.shape[2]
     if stopped:
         return Decision(False, 0.0, m - 1)
+    if policy in DEFEND_POLICIES[1:]:
+        return Decision(True, 1.0, 0) if policy == "always" else Decision(False, 0.0, m - 1)
     y = Y[int(stage) - 1, min(int(detections), Y.shape[1] - 1)]
     i = int(sample_actions(y, np.asarray(float(u))))
     return Decision(i != m - 1, float(1.0 - y[-1]), i)
 
 
-def bake_decisions(route: Any, edges: Sequence[int], uniforms: dict) -> list[list[bool]]:
+def bake_decisions(route: Any, edges: Sequence[int], uniforms: dict,
+                   policy: str | None = None) -> list[list[bool]]:
     """Per path edge, the K_e defend booleans of a baked mission: y_k*(0) with the same uniforms
-    as the live scheduler (a baked mission cannot react to detections)."""
+    as the live scheduler (a baked mission cannot react to detections), or a fixed ``policy``."""
     rm = route.roadmap
-    return [[decide(route.edge_game(e), k, 0, uniforms[(p, k)]).defend
+    return [[decide(route.edge_game(e), k, 0, uniforms[(p, k)], policy=policy).defend
              for k in range(1, int(rm.stages[e]) + 1)] for p, e in enumerate(edges)]
 
 

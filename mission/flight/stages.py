@@ -43,9 +43,11 @@ class StageBook(ProgressRules, _Base):
     def _decision_for(self, idx: int) -> tuple[Any, bool]:
         p, k = self.keys[idx]
         game = self.route.edge_game(self.mission.edges[p])
+        policy = getattr(self, "defend_policy", None)
         if self.live:
-            return decide(game, k, self.l[p], self.u[(p, k)], stopped=self.stopped[p]), False
-        d = decide(game, k, 0, self.u[(p, k)])
+            return decide(game, k, self.l[p], self.u[(p, k)], stopped=self.stopped[p],
+                          policy=policy), False
+        d = decide(game, k, 0, self.u[(p, k)], policy=policy)
         return d, bool(self.bake[p][k - 1]) if self.bake is not None else d.defend
 
     def _new_decision(self, idx: int, source: str, note: str = "") -> StageDecision:
@@ -131,7 +133,9 @@ class StageBook(ProgressRules, _Base):
         else:
             cost = flown_costs(self.route, self.mission.edges,
                                [(d.path_index, d.stage, d.defend, d.attack, d.detected)])[0][0]
-        self.decisions[idx] = d = replace(d, closed=True, cost=cost)
+        cm = getattr(self, "countermeasure", None)
+        measured = cm.stage_fields(d, self) if cm is not None else {}
+        self.decisions[idx] = d = replace(d, closed=True, cost=cost, **measured)
         self._closed_at[idx] = time.monotonic()
         self._confirm(idx)
         d = self.decisions[idx]

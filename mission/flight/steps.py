@@ -24,7 +24,9 @@ from mission.flight.options import FlightOptions
 from mission.link.items import AUTOPILOT_ARDUPILOT, AUTOPILOT_PX4, build_mission, default_actuator, parse_actuator
 from mission.flight.session import open_vehicle_link, prepare_telemetry, reconnector, shutdown, switch_off_once
 from mission.flight.physical_attack import PHYSICAL_ATTACKS, GpsGlitch, parse_offset
-from mission.flight.stage_plan import bake_decisions, draw_uniforms, expected_field_cost
+from mission.flight.stage_plan import (DEFEND_POLICIES, bake_decisions, draw_uniforms,
+                                       expected_field_cost)
+from mission.flight.countermeasures import make_countermeasure
 
 __all__ = ["Sortie", "FlightInterrupted", "DEFAULT_SPEEDUP", "actuator_spec"]
 
@@ -49,6 +51,17 @@ def actuator_spec(a: Any) -> str:
     return f"{a.kind}:{a.index}"
 
 
+def _merged(plugin: dict, user: dict) -> dict:
+    """The embedded vehicle's options: the countermeasure's, the user's on top; a dict option
+    given by both (``gnss``) is merged key by key (the user's ``reject_timeout`` keeps the
+    plugin's per-sortie noise ``seed``)."""
+    out = {**plugin, **user}
+    for k, v in user.items():
+        if isinstance(v, dict) and isinstance(plugin.get(k), dict):
+            out[k] = {**plugin[k], **v}
+    return out
+
+
 def _flight_timeout(roadmap: Any, edges: Any, speedup: float, altitude: float) -> float:
     """Generous wall-clock bound for an embedded flight (10 m/s cruise, 3 m/s climb)."""
     sim = float(np.sum(np.asarray(roadmap.length)[list(edges)])) / 10.0 + 2.0 * altitude / 3.0 + 60.0
@@ -58,8 +71,11 @@ def _flight_timeout(roadmap: Any, edges: Any, speedup: float, altitude: float) -
 class Sortie:
     """One sortie's state while it is flown (see the module docstring)."""
 
-    def __init__(self, roadmap_or_path: Any, options: FlightOptions):
+    def __init__(self, roadmap_or_path: Any, options: FlightOptions, *, fence: bool | None = None):
         self.o = options
+        # the roadmap world's geofence and rally points after the mission (None: the option's, on)
+        self.fence_on = bool(getattr(options, "fence", True) if fence is None else fence)
+        self.fence_up = self.fence_watch = None
         self.t0 = time.monotonic()
         self.observer = options.recording.observer
         self.vehicle = self.fa = self.link = self.sched = self.glitch = self.tlog_w = None
@@ -85,10 +101,15 @@ class Sortie:
         if o.attack.physical_attack is not None and o.attack.physical_attack not in PHYSICAL_ATTACKS:
             raise MissionError(f"--physical-attack {o.attack.physical_attack!r}: use "
                                + " or ".join(PHYSICAL_ATTACKS))
+        if o.defend_policy not in (None,) + DEFEND_POLICIES:
+            raise MissionError(f"--defend-policy {o.defend_policy!r}: use one of "
+                               + ", ".join(DEFEND_POLICIES))
         self.offset = parse_offset(o.attack.glitch_offset)
         a = o.attack
+        self.cm = make_countermeasure(o.countermeasure)   # the measured ones attack physically
+        self.physical = a.physical_attack or (None if self.cm.booked else self.cm.physical_attack)
         self.gcs_attacker = o.link.connect is not None and (
-            a.physical_attack is not None or a.attack_edge is not None or a.attack_policy is not None)
+            self.physical is not None or a.attack_edge is not None or a.attack_policy is not None)
 
     def plan(self) -> None:
         """Solve (unless a route is given), seed the streams, draw the path and the uniforms."""
@@ -105,7 +126,8 @@ class Sortie:
         self.model = attacker_model(self.route, o.attack.attack_edge, o.attack.attack_policy, ss_att)
         self.sample = self.route.sample(np.random.default_rng(ss_path))
         self.uniforms = draw_uniforms(self.roadmap, self.sample.edges, np.random.default_rng(ss_def))
-        self.baked = bake_decisions(self.route, self.sample.edges, self.uniforms) if o.bake else None
+        self.baked = (bake_decisions(self.route, self.sample.edges, self.uniforms,
+                                     policy=o.defend_policy) if o.bake else None)
         self.key = None
         if o.link.signing_key is not None:
             from mission.link.connection import load_signing_key
@@ -166,8 +188,10 @@ class Sortie:
                                speedup=self.speedup, home=m.home, attack=self.fa,
                                signing_key=self.key,
                                countermeasure=Countermeasure(m.actuator.kind, m.actuator.index),
-                               **dict(o.embedded.vehicle_options or {}))
-        self.fa.bind(self.vehicle)
+                               **_merged(self.cm.vehicle_options(self.seed),
+                                         dict(o.embedded.vehicle_options or {})))
+        # a measured detection: the attacker counts the detector's, not the vehicle's
+        self.fa.bind(self.vehicle) if self.cm.booked else self.fa.bind_reports(self.cm.detected_seqs)
         self.vehicle.start()
         via = o.link.via
         self.url = via(self.vehicle) if via is not None else self.vehicle.connect_url
@@ -189,9 +213,11 @@ class Sortie:
             self.told.append(("OUTPUT_CONFIGURED", f"{c.name} = {c.value:g} (was {c.previous:g}; "
                                                    "restored at the end)"))
         self.told += [("STREAM_WARNING", note) for note in notes]
+        self.cm.bind(lambda: self.sched.link if self.sched is not None else self.link, self.t0)
+        self.told += self.cm.prepare(self.link)
         if o.link.backend == "mavsdk":             # the observer has its plan already
             self._tell()
-        if o.attack.physical_attack is not None:
+        if self.physical is not None:
             self.glitch = GpsGlitch(lambda: self.sched.link if self.sched is not None else self.link,
                                     *self.offset, latitude=float(self.mission.home[0]), t0=self.t0)
             self.glitch.probe()
@@ -199,6 +225,7 @@ class Sortie:
             self.early("PHYSICAL_ATTACK", f"gps-glitch via {g.names[0]}/{g.names[1][-1]}: "
                        f"{self.offset[0]:g} m north, {self.offset[1]:g} m east while attacked")
             self.observer = Fanout([x for x in (self.observer, g) if x is not None])
+            self.cm.glitch = g
 
     def _tell(self) -> None:
         for kind, text in self.told:     # after on_plan: a live recorder logs from its plan on
@@ -223,6 +250,23 @@ class Sortie:
         self.upload_info = {"items": up.items, "verified": up.verified, "seconds": up.seconds,
                             "backend": up.backend, "message": up.message}
         self.early("UPLOADED", up.message)
+        self._upload_fence()
+
+    def _upload_fence(self) -> None:
+        """The roadmap world's geofence and rally points, after the mission and verified by download
+        (:func:`mission.link.fence.upload_world`); a breach in flight becomes a FENCE_BREACH event."""
+        world = getattr(self.roadmap, "world", None)
+        if world is None or not self.fence_on:
+            return
+        from mission.link.fence import BreachWatch, upload_world
+
+        self.fence_up = f = upload_world(self.link, world, start=self.mission.home[:2],
+                                         altitude=float(self.roadmap.altitude))
+        self.upload_info.update(fence_items=f.fence_items, rally_items=f.rally_items)
+        self.early("FENCE_UPLOADED", f.message)
+        self.fence_watch = BreachWatch(lambda: self.sched.link if self.sched is not None else self.link,
+                                       lambda text: self.early("FENCE_BREACH", text))
+        self.observer = Fanout([x for x in (self.observer, self.fence_watch) if x is not None])
 
     # ------------------------------------------------------------------ flight
     def _make_scheduler(self) -> None:
@@ -237,7 +281,8 @@ class Sortie:
 
             self.fa = FlightAttacker(self.route, self.mission, self.model).bind_reports(
                 lambda: {s for s, f in self.sched.flags.items() if "detected" in f})
-            hook = lambda d, on: self.fa.stage_reports(d.seq, d.vehicle_time, on)  # noqa: E731
+            booked = self.cm.booked     # a measured countermeasure reports its own detections
+            hook = lambda d, on: self.fa.stage_reports(d.seq, d.vehicle_time, on and booked)  # noqa: E731
         t = o.timing
         v = self.vehicle
         self.sched = Scheduler(
@@ -245,7 +290,8 @@ class Sortie:
             observer=self.observer, t0=self.t0, stage_hook=hook, command_timeout=t.command_timeout,
             command_retries=t.command_retries, silence=t.silence, release=t.release,
             reconnect=reconnect, clock_rate=self.speedup if o.link.connect is None else 1.0,
-            vehicle_events=(lambda: v.event_log) if v is not None else None, watch=self.watch)
+            vehicle_events=(lambda: v.event_log) if v is not None else None, watch=self.watch,
+            countermeasure=self.cm, defend_policy=o.defend_policy)
         self.sched.events[:0] = self.pre_events
         if self._early_sub is not None:
             self._early_sub.close()
@@ -282,12 +328,16 @@ class Sortie:
         if self.glitch is not None:
             self.glitch.close()
         now_link = self.sched.link if self.sched is not None else self.link
+        for why in self.cm.restore(now_link):      # every parameter the countermeasure changed
+            self.early("COUNTERMEASURE_RESTORE_FAILED", why)
         if self.out_change is not None and now_link is not None:
             why = self.out_change.restore(now_link)
             if why:
                 self.early("OUTPUT_RESTORE_FAILED", why)
         if self.streams is not None:
             self.streams.restore(now_link)
+        if self.fence_watch is not None:
+            self.fence_watch.close()
         shutdown((self.sched.link if self.sched is not None else None, self.link), self.vehicle,
                  self.tlog_w)
 
@@ -372,4 +422,6 @@ class Sortie:
             route=self.route, sample=sample, mission=m,
             vehicle_log=v.logs() if v is not None else None,
             physical_attack="gps-glitch" if g is not None else None,
-            physical_changes=tuple(g.changes) if g is not None else ())
+            physical_changes=tuple(g.changes) if g is not None else (),
+            countermeasure=self.cm.name, countermeasure_changes=tuple(self.cm.changes),
+            truth=np.asarray(self.cm.truth, dtype=float).reshape(-1, 3))

@@ -39,7 +39,11 @@ class Switching(_Base):
         link, t_start = self.link, time.monotonic()
         self._wait_since, self._ack_wall = time.time(), None
         try:
-            return self._command_wait(link, cmd, params, text, valid_seq, t_start)
+            out = self._command_wait(link, cmd, params, text, valid_seq, t_start)
+            cm = getattr(self, "countermeasure", None)
+            if cm is not None and out[2] and out[1] != "SUPERSEDED":
+                cm.switch(on, self.now())
+            return out
         finally:   # the wait ended when the ACK arrived (or now, on a give-up)
             self._wait_since = None
             self._free_since = self._ack_wall if self._ack_wall is not None else time.time()

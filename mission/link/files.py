@@ -23,6 +23,7 @@ from dataclasses import dataclass
 from typing import Any, Sequence
 
 from planner.errors import MissionError
+from planner.roadmap_schema import fmt as show
 
 from mission.link.items import FRAME_GLOBAL, NAV_WAYPOINT, Mission, MissionItem, is_nav_command
 
@@ -76,15 +77,38 @@ def mission_parts(mission: Mission | Sequence[MissionItem], home: Sequence[float
     return items, (float(h[0]), float(h[1]), float(h[2])), has_home
 
 
-def make_item(seq: int, frame: int, command: int, current: int, autocontinue: int, p: Sequence[float]) -> MissionItem:
-    """A MissionItem from file values (degrees in global frames, which become their ``_INT`` twins)."""
+_UINT = {"frame": 0xFF, "command": 0xFFFF, "current": 0xFF, "autocontinue": 0xFF}
+"""MISSION_ITEM_INT field widths (uint8 / uint16): a file value beyond them cannot be sent."""
+_INT32 = 2**31 - 1
+
+
+def _wire_xy(v: float, scale: float, name: str, where: str) -> int:
+    """``v * scale`` rounded as MISSION_ITEM_INT's int32 ``x``/``y`` (NaN: 0, unset)."""
+    if math.isnan(v):
+        return 0
+    w = v * scale
+    if not abs(w) <= _INT32:
+        unit = " degrees (x 1e7)" if scale != 1 else ""
+        raise MissionError(f"{where}: {name} {show(v)}{unit} does not fit MISSION_ITEM_INT (int32)")
+    return int(round(w))
+
+
+def make_item(seq: int, frame: int, command: int, current: int, autocontinue: int, p: Sequence[float],
+              where: str = "mission item") -> MissionItem:
+    """A MissionItem from file values (degrees in global frames, which become their ``_INT`` twins).
+
+    Raises MissionError naming ``where`` for a value MISSION_ITEM_INT cannot carry (infinite or
+    out-of-range coordinates, frame/command/current/autocontinue beyond their unsigned widths).
+    """
+    for name, v in (("frame", frame), ("command", command), ("current", current),
+                    ("autocontinue", autocontinue)):
+        if not 0 <= v <= _UINT[name]:
+            raise MissionError(f"{where}: {name} {show(v)} outside 0..{_UINT[name]}")
+    scale = 1e7 if frame in _GLOBAL else 1.0
+    x = _wire_xy(p[4], scale, "x (param5)", where)
+    y = _wire_xy(p[5], scale, "y (param6)", where)
     if frame in _GLOBAL:
-        x = int(round(p[4] * 1e7)) if not math.isnan(p[4]) else 0
-        y = int(round(p[5] * 1e7)) if not math.isnan(p[5]) else 0
         frame = _TO_INT_FRAME.get(frame, frame)
-    else:
-        x = int(round(p[4])) if not math.isnan(p[4]) else 0
-        y = int(round(p[5])) if not math.isnan(p[5]) else 0
     return MissionItem(seq, frame, command, current, autocontinue, p[0], p[1], p[2], p[3], x, y, p[6])
 
 
@@ -98,20 +122,23 @@ def json_float(v: Any, where: str) -> float:
     if v is None:
         return math.nan
     if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise MissionError(f"{where}: expected a number or null, got {v!r}")
-    return float(v)
+        raise MissionError(f"{where}: expected a number or null, got {show(v)}")
+    try:
+        return float(v)
+    except OverflowError:  # an integer beyond float range
+        raise MissionError(f"{where}: number too large: {show(v)}") from None
 
 
 def _num(v: Any, where: str) -> float:
     x = json_float(v, where)
     if not math.isfinite(x):
-        raise MissionError(f"{where}: expected a number, got {v!r}")
+        raise MissionError(f"{where}: expected a number, got {show(v)}")
     return x
 
 
 def _coords(v: Any, n: int, where: str) -> tuple[float, ...]:
     if not isinstance(v, list) or len(v) != n:
-        raise MissionError(f"{where}: expected {'[lat, lon]' if n == 2 else '[lat, lon, alt]'}, got {v!r}")
+        raise MissionError(f"{where}: expected {'[lat, lon]' if n == 2 else '[lat, lon, alt]'}, got {show(v)}")
     return tuple(_num(c, f"{where}[{k}]") for k, c in enumerate(v))
 
 
@@ -120,7 +147,7 @@ def _key(obj: dict, key: str, kind: type | tuple, where: str) -> Any:
         raise MissionError(f"{where}: missing {key!r}")
     if not isinstance(obj[key], kind) or (kind is not bool and isinstance(obj[key], bool)):
         wanted = "true/false" if kind is bool else "a " + getattr(kind, "__name__", "number")
-        raise MissionError(f"{where}.{key}: expected {wanted}, got {obj[key]!r}")
+        raise MissionError(f"{where}.{key}: expected {wanted}, got {show(obj[key])}")
     return obj[key]
 
 
@@ -165,7 +192,7 @@ def _read_polygon(raw: Any, where: str, warns: list[str]) -> FencePolygon:
     if not isinstance(raw, dict):
         raise MissionError(f"{where}: not an object")
     if _key(raw, "version", (int, float), where) != 1:
-        raise MissionError(f"{where}.version: {raw['version']!r} is not supported (QGroundControl reads version 1)")
+        raise MissionError(f"{where}.version: {show(raw['version'])} is not supported (QGroundControl reads version 1)")
     inclusion = _key(raw, "inclusion", bool, where)
     vertices = _key(raw, "polygon", list, where)
     poly = FencePolygon(tuple(_coords(v, 2, f"{where}.polygon[{k}]") for k, v in enumerate(vertices)), inclusion)
@@ -197,7 +224,7 @@ def _section(data: dict, name: str, path: Any, warns: list[str]) -> dict | None:
             warns.append(f"{path}: {name}: version {version} is not read (QGroundControl ignores it too)")
         return None
     if _key(sec, "version", (int, float), f"{path}: {name}") != 2:
-        raise MissionError(f"{path}: {name}.version: {version!r} is not supported (QGroundControl reads version 2)")
+        raise MissionError(f"{path}: {name}.version: {show(version)} is not supported (QGroundControl reads version 2)")
     return sec
 
 
@@ -342,11 +369,13 @@ def read_wpl(path: str | os.PathLike, *, home_item: bool = True) -> list[Mission
     try:
         with open(path, encoding="utf-8") as f:
             lines = f.read().splitlines()
-    except (OSError, UnicodeDecodeError) as exc:
-        raise MissionError(f"{path}: cannot read: {getattr(exc, 'strerror', None) or exc}") from None
+    except UnicodeDecodeError as exc:
+        raise MissionError(f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
+    except OSError as exc:
+        raise MissionError(f"{path}: cannot read: {exc.strerror or exc}") from None
     if not lines or lines[0].strip() != "QGC WPL 110":
         got = lines[0].strip() if lines else ""
-        raise MissionError(f"{path}: line 1: expected header 'QGC WPL 110', got {got!r}")
+        raise MissionError(f"{path}: line 1: expected header 'QGC WPL 110', got {show(got)}")
     items: list[MissionItem] = []
     for n, line in enumerate(lines[1:], start=2):
         if not line.strip() or line.lstrip().startswith("#"):
@@ -362,7 +391,7 @@ def read_wpl(path: str | os.PathLike, *, home_item: bool = True) -> list[Mission
             raise MissionError(f"{path}: line {n}: {exc}") from None
         if cmd == 0 and not items:
             cmd = NAV_WAYPOINT  # Mission Planner writes home with command 0 sometimes
-        items.append(make_item(len(items), frame, cmd, cur, auto, p))
+        items.append(make_item(len(items), frame, cmd, cur, auto, p, f"{path}: line {n}"))
     if not home_item and items:
         items = items[1:]
     from dataclasses import replace

@@ -203,7 +203,8 @@ def upload(link: Link, items: Any, *, mission_type: int = 0, timeout: float = 1.
         except TransferError as exc:
             raise TransferError(f"{what} upload {'accepted' if accepted else 'unconfirmed'} but verify failed: {exc}",
                                 result=exc.result, mission_type=mission_type) from None
-        diffs = compare_items(items, got, autopilot=link.autopilot)
+        diffs = compare_items(items, got, autopilot=link.autopilot,
+                              skip_home=None if int(mission_type) == 0 else False)  # home: missions only
         if diffs:
             more = f" (+{len(diffs) - 1} more)" if len(diffs) > 1 else ""
             raise TransferError(f"{what} verify failed: {diffs[0]}{more}", result=MissionResult.VERIFY_FAILED,

@@ -249,7 +249,8 @@ async def upload_async(link: MavsdkLink | str, items: Any, *, mission_type: int 
         verified = False
         if verify:
             got = await download_async(ml, mission_type=mission_type)
-            diffs = compare_items(its, got, autopilot=ml.autopilot)
+            diffs = compare_items(its, got, autopilot=ml.autopilot,
+                                  skip_home=False if int(mission_type) else None)
             if diffs:
                 more = f" (+{len(diffs) - 1} more)" if len(diffs) > 1 else ""
                 raise TransferError(f"mission verify failed (mavsdk): {diffs[0]}{more}",

@@ -30,7 +30,8 @@ import threading
 import time
 from typing import Any
 
-__all__ = ["OutputWatch", "report_types", "stage_confirmation", "unconfirmed_text",
+__all__ = ["OutputWatch", "output_state", "output_value_on", "report_types", "stage_confirmation",
+           "unconfirmed_text",
            "CONFIRM_GRACE"]
 
 #: s after a stage's close within which a report still confirms it, once the flight is over
@@ -47,6 +48,46 @@ def report_types(actuator: Any, channel: int | None = None) -> frozenset:
     if channel is None:
         return frozenset()
     return frozenset({"SERVO_OUTPUT_RAW", "ACTUATOR_OUTPUT_STATUS"})
+
+
+
+_PWM_MID = 1500.0   # us: an actuator's PWM past it (towards ``on``) is on
+
+def output_state(msg: Any, actuator: Any, channel: int | None) -> bool | None:
+    """The on/off state report ``msg`` shows for ``actuator`` (output ``channel``), or None.
+
+    ``RELAY_STATUS``: bit ``index`` of ``on`` (where ``present`` has it). ``SERVO_OUTPUT_RAW``:
+    ``servo{c}_raw`` of the message's ``port`` (8 channels per port; 0 and 65535 = unused).
+    ``ACTUATOR_OUTPUT_STATUS`` (PX4): ``actuator[c-1]`` where ``c <= active``, PX4 sending the
+    *number* of outputs in ``active`` (``actuator_outputs.noutputs``), not a bitmask. The live
+    watch and the .tlog rebuild (:class:`replay.tlog_outputs.OutputTrack`) both read reports so.
+    """
+    mtype, a = msg.get_type(), actuator
+    if mtype == "RELAY_STATUS":
+        if a.kind != "relay" or not int(msg.present) >> a.index & 1:
+            return None
+        return bool(int(msg.on) >> a.index & 1)
+    if channel is None or a.kind == "relay":
+        return None
+    if mtype == "SERVO_OUTPUT_RAW":
+        field = channel - 8 * int(getattr(msg, "port", 0) or 0)
+        pwm = getattr(msg, f"servo{field}_raw", None) if 1 <= field <= 16 else None
+        return None if pwm in (None, 0, 65535) else output_value_on(a, float(pwm))
+    if mtype == "ACTUATOR_OUTPUT_STATUS":
+        values = list(msg.actuator)
+        if channel > min(int(msg.active), len(values)) or not math.isfinite(values[channel - 1]):
+            return None
+        return output_value_on(a, float(values[channel - 1]))
+    return None
+
+
+def output_value_on(actuator: Any, value: float) -> bool:
+    """Whether an output reading ``value`` is "on": a servo PWM or a -1..1 value nearer ``on``
+    than ``off``; an actuator's PWM past the 1500 us midpoint in the direction of ``on``."""
+    a = actuator
+    if a.kind == "servo" or abs(value) <= 1.0 + 1e-6:
+        return bool(a.is_on(value))
+    return value > _PWM_MID if a.on > a.off else value < _PWM_MID
 
 
 class OutputWatch:
@@ -89,28 +130,7 @@ class OutputWatch:
 
     def state_of(self, msg: Any) -> bool | None:
         """The on/off state ``msg`` reports for the output, None if it says nothing of it."""
-        t = msg.get_type()
-        a = self.actuator
-        if t == "RELAY_STATUS":
-            if a.kind != "relay" or not int(msg.present) >> a.index & 1:
-                return None
-            return bool(int(msg.on) >> a.index & 1)
-        if t == "SERVO_OUTPUT_RAW" and self.channel is not None:
-            pwm = getattr(msg, f"servo{self.channel}_raw", None)
-            return None if pwm is None or pwm == 0 else self._pwm_on(float(pwm))
-        if t == "ACTUATOR_OUTPUT_STATUS" and self.channel is not None:
-            values = list(msg.actuator)    # PX4: ``active`` = number of outputs reported
-            if self.channel > min(int(msg.active), len(values)):
-                return None
-            return self._pwm_on(float(values[self.channel - 1]))
-        return None
-
-    def _pwm_on(self, pwm: float) -> bool:
-        a = self.actuator
-        if a.kind == "servo":
-            return abs(pwm - a.on) < abs(pwm - a.off)
-        mid = 1500.0
-        return pwm > mid if a.on > a.off else pwm < mid
+        return output_state(msg, self.actuator, self.channel)
 
     def feed(self, msg: Any, now: float | None = None) -> None:
         """One report (the reader thread calls this; tests may too)."""

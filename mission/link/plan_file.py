@@ -36,7 +36,7 @@ from typing import Any, Mapping, Sequence
 from planner.errors import MissionError
 
 from mission.link.files import (_GLOBAL, _TO_FLOAT_FRAME, FenceCircle, FencePolygon, GeoFence, RallyPoint, deg, fence_json,
-                    json_float, json_num, make_item, mission_parts, rally_json, read_fence, read_rally)
+                    json_float, json_num, make_item, mission_parts, rally_json, read_fence, read_rally, show)
 from mission.link.items import FRAME_GLOBAL, FRAME_GLOBAL_INT, NAV_WAYPOINT, Mission, MissionItem, is_nav_command
 
 __all__ = [
@@ -99,14 +99,20 @@ def _load_json(path: str | os.PathLike) -> dict:
             text = f.read()
     except OSError as exc:
         raise MissionError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    except UnicodeDecodeError as exc:
+        raise MissionError(f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
     try:
         data = json.loads(text)
     except json.JSONDecodeError as exc:
         raise MissionError(f"{path}: malformed JSON at line {exc.lineno} column {exc.colno}: {exc.msg}") from None
+    except RecursionError:
+        raise MissionError(f"{path}: malformed JSON: nested too deeply") from None
+    except ValueError as exc:  # an integer of more than 4300 digits
+        raise MissionError(f"{path}: malformed JSON: {' '.join(str(exc).split()[:8])}") from None
     if not isinstance(data, dict) or data.get("fileType") != "Plan":
         raise MissionError(f"{path}: fileType: not a QGroundControl plan (expected \"Plan\")")
     if "version" in data and data["version"] != 1:
-        raise MissionError(f"{path}: version: {data['version']!r} is not supported "
+        raise MissionError(f"{path}: version: {show(data['version'])} is not supported "
                            "(QGroundControl reads plan version 1)")
     mission = data.get("mission")
     if not isinstance(mission, dict) or not isinstance(mission.get("items"), list):
@@ -117,8 +123,8 @@ def _load_json(path: str | os.PathLike) -> dict:
 def _home(mission: dict, path: Any) -> tuple[float, float, float]:
     h = mission.get("plannedHomePosition")
     if not isinstance(h, list) or len(h) != 3 or not all(isinstance(v, (int, float)) for v in h):
-        raise MissionError(f"{path}: mission.plannedHomePosition: expected [lat, lon, alt], got {h!r}")
-    return float(h[0]), float(h[1]), float(h[2])
+        raise MissionError(f"{path}: mission.plannedHomePosition: expected [lat, lon, alt], got {show(h)}")
+    return tuple(json_float(v, f"{path}: mission.plannedHomePosition[{k}]") for k, v in enumerate(h))
 
 
 def read_plan_home(path: str | os.PathLike) -> tuple[float, float, float]:
@@ -139,9 +145,9 @@ def _v3_item(raw: dict, where: str) -> dict:
     if "coordinate" in item:
         coord = item.pop("coordinate")
         if not isinstance(coord, list) or len(coord) != 3:
-            raise MissionError(f"{where}.coordinate: expected [lat, lon, alt], got {coord!r}")
+            raise MissionError(f"{where}.coordinate: expected [lat, lon, alt], got {show(coord)}")
         if not isinstance(item["params"], list):
-            raise MissionError(f"{where}.params: expected a list, got {item['params']!r}")
+            raise MissionError(f"{where}.params: expected a list, got {show(item['params'])}")
         item["params"] = [*item["params"], *coord]
     return item
 
@@ -157,7 +163,7 @@ def _altitude(raw: dict, frame: int, p: list[float], where: str, warns: list[str
                            "AltitudeMode, Altitude and AMSLAltAboveTerrain together)")
     mode = raw["AltitudeMode"]
     if isinstance(mode, bool) or not isinstance(mode, (int, float)) or mode not in range(6):
-        raise MissionError(f"{where}.AltitudeMode: expected 0..5 (QGroundControl AltMode), got {mode!r}")
+        raise MissionError(f"{where}.AltitudeMode: expected 0..5 (QGroundControl AltMode), got {show(mode)}")
     info = ItemAltitude(int(mode), json_float(raw["Altitude"], f"{where}.Altitude"),
                         json_float(raw["AMSLAltAboveTerrain"], f"{where}.AMSLAltAboveTerrain"))
     if info.mode == ALT_CALC_ABOVE_TERRAIN:
@@ -196,7 +202,7 @@ def _read_item(raw: Any, seq: int, where: str, warns: list[str]) -> tuple[Missio
     if not isinstance(raw, dict):
         raise MissionError(f"{where}: not an object")
     if raw.get("type") not in ("SimpleItem", "missionItem") or (raw.get("type") == "missionItem" and "params" in raw):
-        raise MissionError(f"{where}: type {raw.get('type')!r} is not supported (only SimpleItem; "
+        raise MissionError(f"{where}: type {show(raw.get('type'))} is not supported (only SimpleItem; "
                            "convert surveys/structure scans to waypoints in QGroundControl)")
     for key in ("command", "frame"):
         if key not in raw:
@@ -204,20 +210,23 @@ def _read_item(raw: Any, seq: int, where: str, warns: list[str]) -> tuple[Missio
     item = _v3_item(raw, where)
     params = item["params"]
     if not isinstance(params, list) or len(params) != 7:
-        raise MissionError(f"{where}.params: expected 7 values, got {params!r}")
+        raise MissionError(f"{where}.params: expected 7 values, got {show(params)}")
     p = [json_float(v, f"{where}.params[{k}]") for k, v in enumerate(params)]
     try:
         command, frame = int(raw["command"]), int(raw["frame"])
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise MissionError(f"{where}: command/frame must be integers") from None
     info = _altitude(raw, _TO_FLOAT_FRAME.get(frame, frame), p, where, warns) if frame in _GLOBAL else None
     auto = 1 if raw.get("autoContinue", True) else 0
-    return make_item(seq, frame, command, 1 if seq == 0 else 0, auto, p), info
+    return make_item(seq, frame, command, 1 if seq == 0 else 0, auto, p, where), info
 
 
 def _opt(mission: dict, key: str, kind: type) -> Any:
     v = mission.get(key)
-    return kind(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else None
+    try:
+        return kind(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else None
+    except (OverflowError, ValueError):  # beyond float range, or an infinite integer field
+        return None
 
 
 def load_plan(path: str | os.PathLike, *, home_item: bool = False) -> PlanFile:
@@ -254,7 +263,8 @@ def load_plan(path: str | os.PathLike, *, home_item: bool = False) -> PlanFile:
             raise
         home = None
     if home is not None and home_item:
-        items.append(make_item(0, FRAME_GLOBAL_INT, NAV_WAYPOINT, 1, 1, [0.0, 0.0, 0.0, 0.0, *home]))
+        items.append(make_item(0, FRAME_GLOBAL_INT, NAV_WAYPOINT, 1, 1, [0.0, 0.0, 0.0, 0.0, *home],
+                               f"{path}: mission.plannedHomePosition"))
     for i, raw in enumerate(mission["items"]):
         item, info = _read_item(raw, len(items), f"{path}: mission.items[{i}]", warns)
         if info is not None:

@@ -33,6 +33,9 @@ NaN param4 back as 1.0, NaN yaw of NAV_TAKEOFF / NAV_WAYPOINT as 0.0, frames 6 -
 NaN yaw and reads frame 6 back as 6. Where the field notes contradict the source read here
 (ArduCopter 4.7 accepts NAV_LOITER_UNLIM with param4 NaN, which this AP_Mission's
 ``sanity_check_params`` would refuse), the observation wins: NaN params are not refused.
+
+Fence (``mission_type`` 1) and rally (2) items follow :mod:`mission.link.fence`'s model
+(``MissionItemProtocol_Fence.cpp`` / ``_Rally.cpp``, PX4's fence and rally branches).
 """
 
 from __future__ import annotations
@@ -272,6 +275,9 @@ def refusal(item: Any, autopilot: int | str, *, int_mode: bool = True) -> int | 
     NAV_RETURN_TO_LAUNCH in frame 6, DO items in a global frame). ``int_mode``: the item came as
     MISSION_ITEM_INT (PX4 takes frames 5/6 only then).
     """
+    if int(getattr(item, "mission_type", 0)) in (1, 2):  # fence / rally: mission.link.fence's model
+        from mission.link.fence import geo_refusal
+        return geo_refusal(item, autopilot, int_mode=int_mode)
     ap, cmd, frame = autopilot_id(autopilot), int(item.command), int(item.frame)
     if ap == ARDUPILOT:
         if cmd in ARDUPILOT_REFUSED:
@@ -299,6 +305,8 @@ def refusal(item: Any, autopilot: int | str, *, int_mode: bool = True) -> int | 
 
 def keeps_position(item: Any, autopilot: int | str) -> bool:
     """Whether the autopilot stores the item's position (so its frame and x/y/z matter)."""
+    if int(getattr(item, "mission_type", 0)) in (1, 2) and autopilot_id(autopilot) in _TABLES:
+        return True  # fence vertices, circles, rally points (mission.link.fence)
     spec = _TABLES.get(autopilot_id(autopilot), {}).get(int(item.command))
     return spec is not None and spec.where in ("location", "global")
 
@@ -344,6 +352,9 @@ def stored_form(item: T, autopilot: int | str, *, int_mode: bool = True) -> T:
     table = _TABLES.get(ap)
     if table is None:
         return item
+    if int(getattr(item, "mission_type", 0)) in (1, 2):  # fence / rally: mission.link.fence's model
+        from mission.link.fence import stored_geo_form
+        return stored_geo_form(item, ap, int_mode=int_mode)
     res = refusal(item, ap, int_mode=int_mode)
     if res is not None:
         name = "ArduPilot" if ap == ARDUPILOT else "PX4"

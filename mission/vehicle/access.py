@@ -46,6 +46,20 @@ class VehicleAccessors:
         with self._lock:
             return dict(self.param_server.values)
 
+    def navigation(self) -> dict | None:
+        """With ``gnss``: sim time, reference / true / estimated / receiver ENU positions (m),
+        the EKF test ratio, the source in use and the estimate resets; None without it."""
+        with self._lock:
+            g = getattr(self, "gnss", None)
+            if g is None:
+                return None
+            ref = self.autopilot.kin.position
+            vec = lambda v: tuple(float(x) for x in v)  # noqa: E731
+            return {"t": self.autopilot.sim_time, "reference": vec(ref),
+                    "truth": vec(g.truth(ref)), "estimate": vec(g.estimate(ref)),
+                    "receiver1": vec(g.receiver(1, ref)), "receiver2": vec(g.receiver(2, ref)),
+                    "ratio": float(g.ratio), "source": g.source(), "resets": g.resets}
+
     @property
     def param_log(self) -> list[tuple[float, str, float]]:
         """Every parameter change as ``(sim_time, name, value)``, in order (a copy)."""

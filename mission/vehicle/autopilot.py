@@ -87,6 +87,9 @@ class Autopilot(MissionExecution):
         self.wall_elapsed = 0.0  # wall seconds since the vehicle started (set by the vehicle)
         self.actuator_log: list[ActuatorRecord] = []
         self.event_log: list[VehicleEvent] = []
+        self.fence = None  # mission.vehicle.fence.FenceGuard, set by the vehicle (pre-arm texts)
+        self.defend_speed_factor = 1.0  # horizontal speed x this while the countermeasure is on
+        self._cruise = self.kin.limits.horizontal  # the commanded horizontal speed
 
     # ----------------------------------------------------------------- geometry / clock
     @property
@@ -140,7 +143,16 @@ class Autopilot(MissionExecution):
         self.actuator_log.append(ActuatorRecord(self.sim_time, time.time(), lat, lon, alt, rel,
                                                 kind, index, value, previous, source,
                                                 self.current, item_seq))
+        self._defend_speed()
         self._check_detection()
+
+    def _defend_speed(self) -> None:
+        """The countermeasure's mobility cost: while it is on the vehicle flies at
+        ``defend_speed_factor`` x the commanded horizontal speed (the Vehicle option)."""
+        on = self.outputs.is_on(self.countermeasure)
+        h = self._cruise * (self.defend_speed_factor if on else 1.0)
+        if h != self.kin.limits.horizontal:
+            self.kin.set_limits(SpeedLimits(h, self.kin.limits.vertical))
 
     # ----------------------------------------------------------------- status
     @property
@@ -191,6 +203,8 @@ class Autopilot(MissionExecution):
             if not force:
                 texts = (self.prearm.first_refusal() if self.booting
                          else self.prearm.refusal(self.sim_time))
+                if not texts and self.fence is not None:
+                    texts = self.fence.prearm_refusal()
                 if texts:
                     return self.p.arm_refused_result, texts
                 if not self.mode.armable:
@@ -339,8 +353,10 @@ class Autopilot(MissionExecution):
         if speed_type in (2.0, 3.0):  # NaN (unset) or anything else: ground speed
             lim = SpeedLimits(lim.horizontal, speed)
         else:
+            self._cruise = float(speed)
             lim = SpeedLimits(speed, lim.vertical)
         self.kin.set_limits(lim)
+        self._defend_speed()
         return MAV_RESULT_ACCEPTED
 
     # ----------------------------------------------------------------- mission store

@@ -204,6 +204,8 @@ class MissionExecution(_Base):
     def _check_detection(self) -> None:
         if self.attack_seq is None or self.detected or not self.outputs.is_on(self.countermeasure):
             return
+        if not getattr(self, "booked_detection", True):   # a measured detector reports instead
+            return
         self.detected = True
         self.sink.statustext(SEV_WARNING, f"DETECTED seq={self.attack_seq}")
         self.sink.named_int("DETECT", self.attack_seq)

@@ -2,8 +2,10 @@
 
 Upload (``MISSION_COUNT`` -> the vehicle requests each item -> ``MISSION_ACK``), download
 (``MISSION_REQUEST_LIST`` -> ``MISSION_COUNT`` -> items on request), ``MISSION_CLEAR_ALL``,
-``MISSION_SET_CURRENT``; only ``mission_type`` 0 (plain missions) is held, every other
-type is answered ``MAV_MISSION_UNSUPPORTED`` (255 is accepted by MISSION_CLEAR_ALL).
+``MISSION_SET_CURRENT``; ``mission_type`` 0 (the mission), 1 (geofence) and 2 (rally points) are
+held apart, the last two by :class:`mission.vehicle.fence.GeoStore` (same protocol, their own
+storage model and validation); any other type is answered ``MAV_MISSION_UNSUPPORTED`` (255 is
+accepted by MISSION_CLEAR_ALL and clears all three).
 
 Quirks imitated (field notes, "Flight stacks"):
 
@@ -76,6 +78,7 @@ class _Upload:
     last_req: float
     received: list[StoredItem] = field(default_factory=list)
     mis_total: int = 0  # ArduPilot's MIS_TOTAL as the items are written (home included)
+    mission_type: int = 0
 
     @property
     def expected(self) -> int:
@@ -109,15 +112,19 @@ class MissionServer:
         up.last_req = now
         legacy = self.p.legacy_requests == "always" or up.peer not in self._int_peers
         send = self.v.mav.mission_request_send if legacy else self.v.mav.mission_request_int_send
-        send(up.peer[0], up.peer[1], up.expected, 0)
+        send(up.peer[0], up.peer[1], up.expected, up.mission_type)
 
-    def download_count(self) -> int:
+    def download_count(self, mission_type: int = 0) -> int:
         """How many items a download shows (ArduPilot: home at 0 even with no mission)."""
+        if mission_type:
+            return self.v.geo.count(mission_type)
         n = len(self.ap.items)
         return max(n, 1) if self.p.home_item else n
 
-    def download_item(self, seq: int) -> StoredItem:
+    def download_item(self, seq: int, mission_type: int = 0) -> StoredItem:
         """Item ``seq`` as a download shows it (readback frame; home at 0 on ArduPilot)."""
+        if mission_type:
+            return self.v.geo.item(mission_type, seq)
         current = int(seq == self.ap.current)
         if self.p.home_item and seq == 0:
             lat, lon, alt = self.ap.home
@@ -133,6 +140,8 @@ class MissionServer:
         return [self.download_item(s) for s in range(self.download_count())]
 
     def _validate(self, it: StoredItem, is_int: bool) -> int | None:
+        if it.mission_type:
+            return self.v.geo.refusal(it, is_int)
         if self.p.home_item and it.seq == 0:
             return None  # ArduPilot ignores item 0 (home)
         if it.command not in self.p.mission_commands:
@@ -162,10 +171,12 @@ class MissionServer:
             x, y = int(round(m.x)), int(round(m.y))
         return StoredItem(int(m.seq), int(m.frame), int(m.command), int(m.current),
                           int(m.autocontinue), float(m.param1), float(m.param2), float(m.param3),
-                          float(m.param4), x, y, float(m.z), 0)
+                          float(m.param4), x, y, float(m.z), int(getattr(m, "mission_type", 0)))
 
     def _stored(self, it: StoredItem, is_int: bool) -> StoredItem:
         """What this autopilot keeps of an accepted item (:func:`mission.link.storage.stored_form`)."""
+        if it.mission_type:
+            return self.v.geo.stored(it, is_int)
         if self.p.home_item and it.seq == 0:
             return it  # replaced by home on download
         try:
@@ -183,7 +194,7 @@ class MissionServer:
         mt = int(getattr(m, "mission_type", 0))
         if t == "MISSION_ACK":
             up = self._up
-            if up is None or up.peer != peer or mt != 0:
+            if up is None or up.peer != peer or mt != up.mission_type:
                 return  # e.g. the ACK that ends a download
             if (int(m.type) == MAV_MISSION_UNSUPPORTED and self.p.legacy_requests == "until_int"
                     and peer not in self._int_peers):
@@ -199,7 +210,12 @@ class MissionServer:
             self.v.send_mission_current()
             return
         if t == "MISSION_CLEAR_ALL":
-            if mt not in (0, 255):
+            if mt in (1, 2, 255):
+                for kind in ((1, 2) if mt == 255 else (mt,)):
+                    self.v.geo.clear(kind)
+            if mt in (1, 2):
+                self._ack(peer, MAV_MISSION_ACCEPTED, mt)
+            elif mt not in (0, 255):
                 self._ack(peer, MAV_MISSION_UNSUPPORTED, mt)
             elif self.ap.clear_mission():
                 self._ack(peer, MAV_MISSION_ACCEPTED, mt)
@@ -207,7 +223,7 @@ class MissionServer:
                 self.v.statustext(SEV_WARNING, "Mission: cannot clear a mission being flown")
                 self._ack(peer, MAV_MISSION_ERROR, mt)
             return
-        if mt != 0:
+        if mt not in (0, 1, 2):
             self._ack(peer, MAV_MISSION_UNSUPPORTED, mt)
             return
         if t == "MISSION_COUNT":
@@ -215,53 +231,66 @@ class MissionServer:
         elif t in ("MISSION_ITEM_INT", "MISSION_ITEM"):
             self._on_item(m, t == "MISSION_ITEM_INT", peer, now)
         elif t == "MISSION_REQUEST_LIST":
-            self.v.mav.mission_count_send(peer[0], peer[1], self.download_count(), 0)
+            self.v.mav.mission_count_send(peer[0], peer[1], self.download_count(mt), mt)
         elif t in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
-            self._on_request(int(m.seq), t == "MISSION_REQUEST_INT", peer)
+            self._on_request(int(m.seq), t == "MISSION_REQUEST_INT", peer, mt)
 
     def _on_count(self, m, peer: Peer, now: float) -> None:
-        count = int(m.count)
+        count, mt = int(m.count), int(getattr(m, "mission_type", 0))
         if self.ap.booting:
-            self._ack(peer, MAV_MISSION_NO_SPACE)
+            self._ack(peer, MAV_MISSION_NO_SPACE, mt)
             return
         if self._up is not None and self._up.peer != peer:
-            self._ack(peer, MAV_MISSION_DENIED)
+            self._ack(peer, MAV_MISSION_DENIED, mt)
             return
         if count > self.capacity:
             self._up = None
-            self._ack(peer, MAV_MISSION_NO_SPACE)
+            self._ack(peer, MAV_MISSION_NO_SPACE, mt)
             return
         if count == 0:
             self._up = None
+            if mt:
+                self._ack(peer, self.v.geo.complete(mt, []), mt)
+                return
             self._ack(peer, MAV_MISSION_ACCEPTED)
             self.ap.replace_mission([])
             return
-        self._up = _Upload(peer, count, now, now, mis_total=max(1, len(self.ap.items)))
+        self._up = _Upload(peer, count, now, now, mis_total=max(1, len(self.ap.items)), mission_type=mt)
         self._request(self._up, now)
 
     def _on_item(self, m, is_int: bool, peer: Peer, now: float) -> None:
         self._int_mode(peer, is_int)
-        up = self._up
+        up, mt = self._up, int(getattr(m, "mission_type", 0))
+        if up is not None and up.peer == peer and up.mission_type != mt:
+            return  # ArduPilot: it goes to the other type's protocol, which is not receiving
         if up is None or up.peer != peer:
             if up is not None:
-                self._ack(peer, MAV_MISSION_DENIED)
+                self._ack(peer, MAV_MISSION_DENIED, mt)
             elif (self._last_done is not None and self._last_done[0] == peer
                   and int(m.seq) == self._last_done[1] - 1 and now - self._last_done[2] < 10.0):
-                self._ack(peer, MAV_MISSION_ACCEPTED)  # our final ACK was lost: repeat it
+                self._ack(peer, MAV_MISSION_ACCEPTED, mt)  # our final ACK was lost: repeat it
             return
         up.last_rx = now
         if int(m.seq) != up.expected:
-            self._ack(peer, MAV_MISSION_INVALID_SEQUENCE)
+            self._ack(peer, MAV_MISSION_INVALID_SEQUENCE, mt)
             return
         item = self._received(m, is_int)
         error = self._validate(item, is_int)
         if error is not None:
             self._up = None
-            self._ack(peer, error)
+            self._ack(peer, error, mt)
             self.v.statustext(SEV_WARNING, f"Mission: item {item.seq} (cmd {item.command}) "
                                            f"rejected, result {error}")
             return
         up.received.append(self._stored(item, is_int))
+        if mt:
+            if up.expected < up.count:
+                self._request(up, now)
+                return
+            self._up = None
+            self._last_done = (peer, up.count, now)
+            self._ack(peer, self.v.geo.complete(mt, up.received), mt)
+            return
         grown = self.p.name == "ardupilot" and item.seq >= up.mis_total
         up.mis_total = max(up.mis_total, item.seq + 1)
         if up.expected < up.count:
@@ -291,23 +320,23 @@ class MissionServer:
         else:
             self._int_peers.discard(peer)
 
-    def _on_request(self, seq: int, as_int: bool, peer: Peer) -> None:
+    def _on_request(self, seq: int, as_int: bool, peer: Peer, mt: int = 0) -> None:
         self._int_mode(peer, as_int)
-        if not 0 <= seq < self.download_count():
-            self._ack(peer, MAV_MISSION_INVALID_SEQUENCE)
+        if not 0 <= seq < self.download_count(mt):
+            self._ack(peer, MAV_MISSION_INVALID_SEQUENCE, mt)
             return
-        it = self.download_item(seq)
+        it = self.download_item(seq, mt)
         if not as_int:
             it = replace(it, frame=storage.float_mode_frame(it.frame, self.p.name))
         if as_int:
             self.v.mav.mission_item_int_send(peer[0], peer[1], it.seq, it.frame, it.command,
                                              it.current, it.autocontinue, it.param1, it.param2,
-                                             it.param3, it.param4, it.x, it.y, it.z, 0)
+                                             it.param3, it.param4, it.x, it.y, it.z, mt)
             return
         scale = 1e-7 if it.frame in FRAMES_GLOBAL_AMSL or it.frame in (3, 6, 10, 11) else 1.0
         self.v.mav.mission_item_send(peer[0], peer[1], it.seq, it.frame, it.command, it.current,
                                      it.autocontinue, it.param1, it.param2, it.param3, it.param4,
-                                     it.x * scale, it.y * scale, it.z, 0)
+                                     it.x * scale, it.y * scale, it.z, mt)
 
     def tick(self, now: float) -> None:
         """Re-request a missing item, or cancel an idle upload."""
@@ -316,7 +345,8 @@ class MissionServer:
             return
         if now - up.last_rx > self.upload_timeout:
             self._up = None
-            self._ack(up.peer, MAV_MISSION_OPERATION_CANCELLED)
-            self.v.statustext(SEV_WARNING, "Mission upload timeout")
+            self._ack(up.peer, MAV_MISSION_OPERATION_CANCELLED, up.mission_type)
+            what = {1: "Fence", 2: "Rally"}.get(up.mission_type, "Mission")  # ArduPilot's timeout() texts
+            self.v.statustext(SEV_WARNING, f"{what} upload timeout")
         elif now - up.last_req > self.request_resend:
             self._request(up, now)

@@ -45,6 +45,7 @@ from typing import TYPE_CHECKING, Any
 
 from mission.link.param import MAV_PARAM_TYPE_INT32, MAV_PARAM_TYPE_REAL32, param_name
 from mission.link.param import GLITCH_NAMES, LEGACY_GLITCH_NAMES
+from mission.vehicle.gnss import GNSS_PARAMS
 
 if TYPE_CHECKING:
     from mission.vehicle.sim import Vehicle
@@ -54,7 +55,7 @@ _ALT_LIMIT = 2.0e6  # m: GLOBAL_POSITION_INT alt (mm) must fit an int32
 
 #: PX4's INT32 parameters and their defaults (the rest of its table is REAL32)
 PX4_INT_PARAMS = {**{f"PWM_MAIN_FUNC{n}": 100 + n for n in range(1, 5)},
-                  **{f"PWM_MAIN_FUNC{n}": 0 for n in range(5, 9)}}
+                  **{f"PWM_MAIN_FUNC{n}": 0 for n in range(5, 9)}, "GF_ACTION": 2}
 
 
 def float32(value: float) -> float:
@@ -112,7 +113,9 @@ def param_table(autopilot: str, *, speedup: float = 1.0, cruise_speed: float = 1
         names = LEGACY_GLITCH_NAMES if legacy_glitch_names else GLITCH_NAMES
         table = {n: 0.0 for n in names}
         table.update(SIM_SPEEDUP=speedup, WPNAV_SPEED=cruise_speed * 100.0,
-                     WPNAV_SPEED_UP=climb_speed * 100.0)
+                     WPNAV_SPEED_UP=climb_speed * 100.0, FENCE_ENABLE=0.0, FENCE_TYPE=7.0,
+                     FENCE_ACTION=1.0)  # Copter defaults (mission.vehicle.fence)
+        table.update(GNSS_PARAMS)   # second receiver, source selection (mission.vehicle.gnss)
     elif autopilot == "px4":
         table = {"MPC_XY_CRUISE": cruise_speed, "MPC_Z_VEL_MAX_UP": climb_speed,
                  "MIS_TAKEOFF_ALT": 2.5, **PX4_INT_PARAMS}

@@ -68,6 +68,8 @@ from mission.vehicle.access import VehicleAccessors
 from mission.vehicle.address import DEFAULT_LISTEN, drop_closed_client, parse_listen
 from mission.vehicle.autopilot import Autopilot, AttackHook
 from mission.vehicle.commands import CommandServer
+from mission.vehicle.gnss import make_gnss
+from mission.vehicle.fence import FenceGuard, GeoStore
 from mission.vehicle.kinematics import SpeedLimits
 from mission.vehicle.mission_server import MissionServer
 from mission.vehicle.params import ParamServer
@@ -88,6 +90,9 @@ if not mavutil.mavlink20():  # pragma: no cover - only if mavutil was imported b
 def _reject_unsigned(mav: Any, msg_id: int) -> bool:
     return False
 
+
+#: the fastest simulated clock accepted (``mission.flight.options.MAX_SPEEDUP`` is the same)
+MAX_SPEEDUP = 1e6
 
 class Vehicle(VehicleReports, VehicleAccessors):
     """A simulated ArduPilot or PX4 multicopter speaking MAVLink 2 (see the module docstring).
@@ -132,6 +137,19 @@ class Vehicle(VehicleReports, VehicleAccessors):
         speedup, at most 50 Hz).
     legacy_glitch_names : bool
         ArduPilot GPS glitch parameters named SIM_GPS_GLITCH_* (pre-4.5), not SIM_GPS1_GLTCH_*.
+    gnss : mission.vehicle.gnss.GnssOptions or dict, optional
+        Simulate two receivers, the EKF-like estimate and a controller that flies it (the glitch
+        then moves the estimate, and so the true track; :mod:`mission.vehicle.gnss`). None: fly
+        on truth, a glitch only offsets the reported position.
+    booked_detection : bool
+        Report DETECTED the moment the countermeasure output is on while attacked (default, the
+        relay model); False when a measured detector on the ground station reports detections.
+    defend_speed_factor : float
+        The countermeasure's mobility cost (the "defend" row of the stage cost S): while the
+        countermeasure output is on, the horizontal speed is this factor (0, 1] times the
+        commanded one (``cruise_speed`` or DO_CHANGE_SPEED), e.g. a sensor payload flown slowly
+        while it works. 1 (default): defending costs no speed. What a calibration flight
+        measures for it: :mod:`mission.flight.calibrate`.
 
     Raises
     ------
@@ -148,15 +166,18 @@ class Vehicle(VehicleReports, VehicleAccessors):
                  signing_key: bytes | None = None, attack: AttackHook | None = None,
                  countermeasure: Countermeasure | None = None, relay_count: int | None = None,
                  system_id: int = 1, component_id: int = 1, position_rate: float = 10.0,
-                 legacy_glitch_names: bool = False):
+                 legacy_glitch_names: bool = False, gnss: Any = None,
+                 booked_detection: bool = True, defend_speed_factor: float = 1.0):
         if autopilot not in PERSONALITIES:
             raise VehicleError(f"autopilot must be one of {', '.join(PERSONALITIES)}, not {autopilot!r}")
-        if not speedup > 0:
-            raise VehicleError(f"speedup must be > 0, got {speedup}")
+        if not 0 < speedup <= MAX_SPEEDUP:
+            raise VehicleError(f"speedup must be in (0, {MAX_SPEEDUP:g}], got {speedup}")
         if signing_key is not None and len(signing_key) != 32:
             raise VehicleError(f"signing key must be 32 bytes, got {len(signing_key)}")
         if cruise_speed <= 0 or climb_speed <= 0:
             raise VehicleError(f"cruise_speed and climb_speed must be > 0, got {cruise_speed}, {climb_speed}")
+        if not (isinstance(defend_speed_factor, (int, float)) and 0 < defend_speed_factor <= 1):
+            raise VehicleError(f"defend_speed_factor must be in (0, 1], got {defend_speed_factor!r}")
         if home is not None and (len(home) != 3 or not all(map(math.isfinite, home))
                                  or not (-90 <= home[0] <= 90 and -180 <= home[1] <= 180)):
             raise VehicleError(f"home must be (lat, lon, alt AMSL) in range, got {home!r}")
@@ -177,9 +198,17 @@ class Vehicle(VehicleReports, VehicleAccessors):
                                       upload_timeout=upload_timeout, request_resend=request_resend)
         self._commands = CommandServer(self)
         self.param_server = ParamServer(self, legacy_glitch_names=legacy_glitch_names)
+        self.autopilot.booked_detection = bool(booked_detection)
+        self.autopilot.defend_speed_factor = float(defend_speed_factor)
+        try:                                    # mission.vehicle.gnss (None: fly on truth)
+            self.gnss = make_gnss(gnss, self.param_server, self.autopilot.home[0])
+        except (TypeError, ValueError) as exc:
+            raise VehicleError(f"gnss: {exc}") from None
         self._telemetry = Telemetry(self, speedup=self.speedup, position_rate=position_rate,
                                     streams_by_default=streams_by_default)
         self.capacity = self._mission.capacity
+        self.geo = GeoStore(self)                     # fence and rally points (mission types 1, 2)
+        self.fence = self.autopilot.fence = FenceGuard(self, self.geo)
         self.errors: list[str] = []
         self.rejected_packets = 0
         self._lock = threading.RLock()
@@ -345,6 +374,9 @@ class Vehicle(VehicleReports, VehicleAccessors):
         dt = ap.wall_elapsed * self.speedup - ap.sim_time
         if dt > 0:
             ap.advance(dt)
+            self.fence.tick()
+        if self.gnss is not None:
+            self.gnss.advance(ap.sim_time)
         if not self._ready_sent and not ap.booting:
             self._ready_sent = True
             name = "ArduCopter V4.7.0 (sim)" if self.personality.name == "ardupilot" else "PX4 v1.15.0 (sim)"

@@ -23,9 +23,12 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Callable
 
+import pymap3d
+
 from mission.vehicle.actuators import PX4_OUTPUTS, px4_outputs
 from mission.vehicle.streams import (
-    ACTUATOR_OUTPUT_STATUS, AUTOPILOT_VERSION, EXTENDED_SYS_STATE, GLOBAL_POSITION_INT,
+    ACTUATOR_OUTPUT_STATUS, AUTOPILOT_VERSION, EKF_STATUS_REPORT, ESTIMATOR_STATUS,
+    EXTENDED_SYS_STATE, GLOBAL_POSITION_INT, GPS2_RAW, SIMSTATE,
     GPS_GLOBAL_ORIGIN, GPS_RAW_INT, HEARTBEAT, HOME_POSITION, MISSION_CURRENT,
     MISSION_ITEM_REACHED, RELAY_STATUS, SERVO_OUTPUT_RAW, SYS_STATUS, TIMESYNC, StreamScheduler,
     default_intervals,
@@ -34,6 +37,8 @@ from mission.vehicle.personality import (
     MAV_STATE_ACTIVE, MAV_STATE_BOOT, MAV_STATE_STANDBY, MAV_SYS_STATUS_GEOFENCE,
     MAV_SYS_STATUS_PREARM_CHECK, MAV_TYPE_QUADROTOR,
 )
+
+from mission.vehicle.fence import FENCE_STATUS
 
 if TYPE_CHECKING:
     from mission.vehicle.sim import Vehicle
@@ -70,7 +75,11 @@ class Telemetry:
             SERVO_OUTPUT_RAW: self.servo_output_raw,
             ACTUATOR_OUTPUT_STATUS: self.actuator_output_status,
             AUTOPILOT_VERSION: self.autopilot_version,
+            GPS2_RAW: self.gps2_raw, EKF_STATUS_REPORT: self.ekf_status_report,
+            ESTIMATOR_STATUS: self.estimator_status, SIMSTATE: self.simstate,
         }
+        if self.ardupilot:  # FENCE_STATUS: asked for (MAV_CMD_SET_MESSAGE_INTERVAL), and at a new breach
+            self.senders[FENCE_STATUS] = lambda: self.v.fence.send_status()
         defaults = default_intervals(self.ap.p, streams=streams_by_default, position_hz=pos_hz,
                                      speedup=speedup)
         self.streams = StreamScheduler(self.senders, defaults, data_streams=self.ardupilot,
@@ -119,15 +128,32 @@ class Telemetry:
         prearm_ok = not self.ap.booting and self.ap.prearm.ready(self.ap.sim_time)
         present = SENSORS | MAV_SYS_STATUS_PREARM_CHECK | MAV_SYS_STATUS_GEOFENCE
         enabled = SENSORS | MAV_SYS_STATUS_PREARM_CHECK
-        if self.ap.p.geofence_enabled:
+        fence = self.v.fence
+        if self.ap.p.geofence_enabled or fence.active:
             enabled |= MAV_SYS_STATUS_GEOFENCE
-        health = SENSORS | MAV_SYS_STATUS_GEOFENCE | (MAV_SYS_STATUS_PREARM_CHECK if prearm_ok else 0)
+        health = SENSORS | (MAV_SYS_STATUS_GEOFENCE if fence.health_ok() else 0) | (
+            MAV_SYS_STATUS_PREARM_CHECK if prearm_ok else 0)
         current = 1500 if self.ap.armed else 50
         self.v.mav.sys_status_send(present, enabled, health, 200, 12600, current, 100,
                                    0, 0, 0, 0, 0, 0)
 
     def _fix(self) -> tuple[float, float, float, float]:
+        g = self.v.gnss
+        if g is not None:                    # the estimate (mission.vehicle.gnss)
+            return self._geo(g.estimate(self.ap.kin.position))
         return self.v.param_server.reported(*self.ap.position())  # GPS glitch
+
+    def _geo(self, enu) -> tuple[float, float, float, float]:
+        """(lat, lon, alt AMSL, alt above home) of a local ENU point."""
+        lat, lon, alt = pymap3d.enu2geodetic(float(enu[0]), float(enu[1]), float(enu[2]),
+                                             *self.ap.home)
+        return float(lat), float(lon), float(alt), float(alt) - self.ap.home[2]
+
+    def _receiver(self, i: int) -> tuple[float, float, float, float]:
+        g = self.v.gnss
+        if g is None:
+            return self._fix()
+        return self._geo(g.receiver(i, self.ap.kin.position))
 
     def global_position_int(self) -> None:
         lat, lon, alt, rel = self._fix()
@@ -138,14 +164,48 @@ class Telemetry:
                                             int(round(rel * 1000)), int(round(vn * 100)),
                                             int(round(ve * 100)), int(round(-vu * 100)), hdg)
 
-    def gps_raw_int(self) -> None:
-        lat, lon, alt, _ = self._fix()
+    def gps_raw_int(self, receiver: int = 1) -> None:
+        """GPS_RAW_INT: receiver 1 (ArduPilot's instance 0); GPS2_RAW with ``receiver`` 2."""
+        lat, lon, alt, _ = self._receiver(receiver)
         fix = (6 if self.ardupilot else 3) if self.ap.prearm.home_set else 1
         ve, vn, _ = self.ap.kin.velocity
         vel = int(round((ve * ve + vn * vn) ** 0.5 * 100))
         cog = int(round(self.ap.kin.heading * 100)) % 36000
-        self.v.mav.gps_raw_int_send(self._usec, fix, int(round(lat * 1e7)), int(round(lon * 1e7)),
-                                    int(round(alt * 1000)), 70, 110, vel, cog, 10)
+        send = self.v.mav.gps_raw_int_send if receiver == 1 else self.v.mav.gps2_raw_send
+        args = (self._usec, fix, int(round(lat * 1e7)), int(round(lon * 1e7)),
+                int(round(alt * 1000)), 70, 110, vel, cog, 10)
+        send(*args) if receiver == 1 else send(*args, 0, 0)
+
+    def gps2_raw(self) -> None:
+        """GPS2_RAW (124): the second receiver, only while it exists (SIM_GPS2_ENABLE, GPS2_TYPE)."""
+        g = self.v.gnss
+        if g is not None and g.second_enabled():
+            self.gps_raw_int(2)
+
+    def _ratio(self) -> float:
+        g = self.v.gnss
+        return float(g.ratio) if g is not None else 0.0
+
+    def ekf_status_report(self) -> None:
+        """EKF_STATUS_REPORT (193, ArduPilot): flags attitude|velocity|position ok (0x1f7 when the
+        position is trusted) and ``pos_horiz_variance`` = the innovation test ratio."""
+        r = self._ratio()
+        flags = 0x1F7 if r <= 1.0 else 0x007
+        self.v.mav.ekf_status_report_send(flags, 0.05, r, 0.05, 0.05, 0.0)
+
+    def estimator_status(self) -> None:
+        """ESTIMATOR_STATUS (230, PX4's EKF2): ``pos_horiz_ratio`` = the innovation test ratio."""
+        r = self._ratio()
+        self.v.mav.estimator_status_send(self._usec, 0x3FF if r <= 1.0 else 0x007, 0.05, r, 0.05,
+                                         0.05, 0.0, 0.0, 0.5, 0.8)
+
+    def simstate(self) -> None:
+        """SIMSTATE (164): the simulator's true position, as ArduPilot SITL sends it."""
+        g = self.v.gnss
+        lat, lon, _, _ = (self._geo(g.truth(self.ap.kin.position)) if g is not None
+                          else self.ap.position())
+        self.v.mav.simstate_send(0.0, 0.0, 0.0, 0.0, 0.0, -9.81, 0.0, 0.0, 0.0,
+                                 int(round(lat * 1e7)), int(round(lon * 1e7)))
 
     def mission_current(self) -> None:
         in_mission = self.ap.mode.behaviour == "mission"

@@ -1,0 +1,269 @@
+"""The embedded vehicle's geofence and rally points: stored per mission_type, checked before
+arming and in flight, as ArduPilot and PX4 do.
+
+Storage (:class:`GeoStore`, used by :mod:`mission.vehicle.mission_server` for mission types 1 and
+2, separate from the mission): items are refused and stored as :mod:`mission.link.fence`'s model
+says (one table for the vehicle and the GCS's verify). A finished upload replaces the stored set
+only if it is valid, so a refused fence leaves the old one (ArduPilot ``AC_PolyFence_loader::
+write_fence`` validates first: ``Invalid vertex count (%u)``, ``Unexpected vertex count want=%u
+got=%u``, ``Non-positive circle radius``, ``Multiple return points``, ``Incorrect item count``,
+then ``Fence validation failed`` and ``MAV_MISSION_ERROR``; PX4 writes a new dataman set and
+switches at the end). ArduPilot says ``Rally points received`` after a rally upload (here too
+stored at the end, where ArduPilot writes each point as it arrives).
+
+Enforcement (:class:`FenceGuard`, ticked by the vehicle after each simulation step): the
+stored polygons and circles are projected to ENU metres at home (pymap3d) and tested with
+shapely, on the segment flown since the last tick (a zone crossed between two ticks counts).
+ArduPilot enforces it only with ``FENCE_ENABLE`` = 1 and the polygon bit (4) in ``FENCE_TYPE``
+(default 7; its circle and altitude fences are not modelled): a new breach sends ``FENCE_STATUS``
+at once (``AC_Fence::record_breach``), and when armed and flying the STATUSTEXT ``Polygon fence
+breached`` (NOTICE) and the ``FENCE_ACTION`` (0 report only, 3 LAND, otherwise RTL: Copter's
+default 1 "RTL or land"); arming is refused with ``Arm: Fence requires position`` (no home yet)
+or ``Arm: Vehicle breaching Polygon fence`` (``AC_Fence::pre_arm_check``). PX4 enforces any
+stored fence unless ``GF_ACTION`` = 0 (1 warning, 2 HOLD, the default, 3 RTL, 4 terminate, 5
+LAND): arming and a breach in flight give ``Geofence: approaching or outside geofence``
+(CRITICAL, ``HealthAndArmingChecks/checks/geofenceCheck.cpp``). The checks use the true
+position (a GPS glitch offsets only what is reported). Rally points are stored and served, not
+flown to.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+import pymap3d
+import shapely
+from shapely.geometry import LineString, Point, Polygon
+
+import mission.link.storage as storage
+from mission.link.fence import (CIRCLE_IN, CIRCLE_OUT, FENCE, HOME_CIRCLE_IN, POLY_IN, POLY_OUT, RALLY,
+                                RETURN_POINT)
+from mission.vehicle.personality import SEV_CRITICAL, SEV_INFO, SEV_NOTICE, SEV_WARNING, StoredItem
+
+if TYPE_CHECKING:
+    from mission.vehicle.sim import Vehicle
+
+__all__ = ["GeoStore", "FenceGuard", "FENCE_STATUS", "ARDUPILOT_BREACH", "PX4_BREACH"]
+
+FENCE_STATUS = 162                   # message id (ardupilotmega.xml, also common)
+MAV_MISSION_ACCEPTED, MAV_MISSION_ERROR = 0, 1
+FENCE_BREACH_NONE, FENCE_BREACH_BOUNDARY = 0, 3
+ARDUPILOT_BREACH = "Polygon fence breached"
+ARDUPILOT_PREARM = ("Arm: Fence requires position", "Arm: Vehicle breaching Polygon fence")
+PX4_BREACH = "Geofence: approaching or outside geofence"
+
+
+def _ap_validation(items: list[StoredItem]) -> str | None:
+    """``AC_PolyFence_loader::validate_fence``: the warning of the first problem, None if valid."""
+    left, want, kind, returns = 0, 0, None, 0
+    for it in items:
+        cmd = it.command
+        if cmd in (POLY_IN, POLY_OUT):
+            n = int(it.param1)
+            if n < 3:
+                return f"Invalid vertex count ({n})"
+            if left == 0:
+                left, want, kind = n, n, cmd
+            elif cmd != kind:
+                return f"Received incorrect vertex type (want={kind} got={cmd})"
+            elif n != want:
+                return f"Unexpected vertex count want={want} got={n}"
+            left -= 1
+            continue
+        if left:
+            return f"Received incorrect type (want={kind} got={cmd})"
+        if cmd in (CIRCLE_IN, CIRCLE_OUT, HOME_CIRCLE_IN) and not it.param1 > 0:
+            return "Non-positive circle radius"
+        if cmd == RETURN_POINT:
+            returns += 1
+            if returns > 1:
+                return "Multiple return points"
+    return "Incorrect item count" if left else None
+
+
+class GeoStore:
+    """Fence (mission_type 1) and rally points (2) of one vehicle (module docstring)."""
+
+    def __init__(self, vehicle: Vehicle):
+        self.v = vehicle
+        self.name = vehicle.personality.name
+        self.items: dict[int, list[StoredItem]] = {FENCE: [], RALLY: []}
+        self.version = 0  # bumped on every change of the fence (FenceGuard rebuilds its zones)
+
+    def count(self, mission_type: int) -> int:
+        """Items of ``mission_type`` a download shows."""
+        return len(self.items[int(mission_type)])
+
+    def item(self, mission_type: int, seq: int) -> StoredItem:
+        """Item ``seq`` as a download shows it."""
+        return self.items[int(mission_type)][seq]
+
+    def refusal(self, it: StoredItem, is_int: bool) -> int | None:
+        """The MAV_MISSION_RESULT for one received item (None: taken)."""
+        return storage.refusal(it, self.name, int_mode=is_int)
+
+    def stored(self, it: StoredItem, is_int: bool) -> StoredItem:
+        """What this autopilot keeps of an accepted item."""
+        return storage.stored_form(it, self.name, int_mode=is_int)
+
+    def complete(self, mission_type: int, items: list[StoredItem]) -> int:
+        """A finished upload (or a MISSION_COUNT of 0): store it if valid; the MAV_MISSION_RESULT."""
+        mt = int(mission_type)
+        if mt == FENCE and self.name == "ardupilot":
+            why = _ap_validation(items)
+            if why is not None:
+                self.v.statustext(SEV_WARNING, why)
+                self.v.statustext(SEV_WARNING, "Fence validation failed")
+                return MAV_MISSION_ERROR
+        self.items[mt] = list(items)
+        if mt == FENCE:
+            self.version += 1
+        elif self.name == "ardupilot":
+            self.v.statustext(SEV_INFO, "Rally points received")
+        self.v.autopilot.event("FENCE_UPLOADED" if mt == FENCE else "RALLY_UPLOADED", None, f"{len(items)} items")
+        return MAV_MISSION_ACCEPTED
+
+    def clear(self, mission_type: int) -> None:
+        """MISSION_CLEAR_ALL of one type."""
+        self.items[int(mission_type)] = []
+        if int(mission_type) == FENCE:
+            self.version += 1
+
+
+class _Zones:
+    """The stored fence in ENU metres at home: shapely polygons and (centre, radius) circles."""
+
+    def __init__(self, items: list[StoredItem], home: tuple[float, float, float]):
+        self.inc: list[Polygon] = []
+        self.exc: list[Polygon] = []
+        self.inc_circles: list[tuple[Point, float]] = []
+        self.exc_circles: list[tuple[Point, float]] = []
+        if not items:
+            return
+        lat = np.array([it.x / 1e7 for it in items])
+        lon = np.array([it.y / 1e7 for it in items])
+        e, n, _ = pymap3d.geodetic2enu(lat, lon, np.full(lat.shape, home[2]), *home)
+        i = 0
+        while i < len(items):
+            it = items[i]
+            if it.command in (POLY_IN, POLY_OUT):
+                k = max(3, int(it.param1))
+                ring = Polygon(list(zip(e[i:i + k], n[i:i + k])))
+                (self.inc if it.command == POLY_IN else self.exc).append(shapely.make_valid(ring))
+                i += k
+                continue
+            if it.command in (CIRCLE_IN, CIRCLE_OUT, HOME_CIRCLE_IN):
+                centre = Point(0.0, 0.0) if it.command == HOME_CIRCLE_IN else Point(e[i], n[i])
+                (self.exc_circles if it.command == CIRCLE_OUT else self.inc_circles).append((centre, it.param1))
+            i += 1
+
+    @property
+    def empty(self) -> bool:
+        return not (self.inc or self.exc or self.inc_circles or self.exc_circles)
+
+    def violated(self, a: tuple[float, float], b: tuple[float, float] | None = None) -> bool:
+        """Whether point ``a`` (or the leg ``b`` -> ``a``) is outside an inclusion zone or
+        enters an exclusion zone (ArduPilot ``AC_PolyFence_loader::breached``, intersection of
+        the inclusion zones)."""
+        geom = Point(a) if b is None or b == a else LineString([b, a])
+        if any(not p.covers(geom) for p in self.inc):
+            return True
+        if any(p.intersects(geom) and not p.touches(geom) for p in self.exc):
+            return True
+        if any(geom.distance(c) < r for c, r in self.exc_circles):
+            return True
+        return any(max(Point(q).distance(c) for q in geom.coords) > r for c, r in self.inc_circles)
+
+
+class FenceGuard:
+    """Checks the stored fence before arming and in flight (module docstring)."""
+
+    def __init__(self, vehicle: Vehicle, store: GeoStore):
+        self.v, self.store = vehicle, store
+        self.ardupilot = vehicle.personality.name == "ardupilot"
+        self._zones: _Zones | None = None
+        self._built = -1
+        self._prev: tuple[float, float] | None = None
+        self.breached = False
+        self.breach_count = 0
+        self.breach_time_ms = 0
+
+    def zones(self) -> _Zones:
+        if self._built != self.store.version or self._zones is None:
+            self._zones = _Zones(self.store.items[FENCE], self.v.autopilot.home)
+            self._built = self.store.version
+        return self._zones
+
+    def _param(self, name: str, default: float) -> float:
+        return float(self.v.param_server.values.get(name, default))
+
+    @property
+    def active(self) -> bool:
+        """Enforced now: a stored fence and, on ArduPilot, FENCE_ENABLE with the polygon bit in
+        FENCE_TYPE; on PX4 GF_ACTION != 0."""
+        if self.zones().empty:
+            return False
+        if self.ardupilot:
+            return self._param("FENCE_ENABLE", 0) == 1 and int(self._param("FENCE_TYPE", 7)) & 4 != 0
+        return self._param("GF_ACTION", 2) != 0
+
+    def _here(self) -> tuple[float, float]:
+        e, n, _ = self.v.autopilot.kin.position
+        return (float(e), float(n))
+
+    def prearm_refusal(self) -> tuple[str, ...]:
+        """The arming refusal texts of the fence (empty: it allows arming)."""
+        if not self.active:
+            return ()
+        if self.ardupilot and not self.v.autopilot.prearm.home_set:
+            return (ARDUPILOT_PREARM[0],)
+        if self.zones().violated(self._here()):
+            return (ARDUPILOT_PREARM[1],) if self.ardupilot else (PX4_BREACH,)
+        return ()
+
+    def tick(self) -> None:
+        """After a simulation step: a new breach is reported and acted on, a cleared one forgotten."""
+        here, prev = self._here(), self._prev
+        self._prev = here
+        bad = self.active and self.zones().violated(here, prev)
+        if bad and not self.breached:
+            self.breach_count += 1
+            self.breach_time_ms = int(self.v.autopilot.sim_time * 1000) & 0xFFFFFFFF
+            self.breached = True
+            self._on_breach()
+        elif not bad and self.breached and (not self.active or not self.zones().violated(here)):
+            self.breached = False
+
+    def _on_breach(self) -> None:
+        ap = self.v.autopilot
+        if self.ardupilot:
+            self.send_status()
+        flying = ap.armed and not ap.on_ground
+        if not flying:
+            return
+        ap.event("FENCE_BREACH", ap.current, ARDUPILOT_BREACH if self.ardupilot else PX4_BREACH)
+        if self.ardupilot:
+            self.v.statustext(SEV_NOTICE, ARDUPILOT_BREACH)
+            action = int(self._param("FENCE_ACTION", 1))
+            mode = None if action == 0 else ("LAND" if action == 3 else "RTL")
+        else:
+            self.v.statustext(SEV_CRITICAL, PX4_BREACH)
+            mode = {2: "HOLD", 3: "RTL", 5: "LAND"}.get(int(self._param("GF_ACTION", 2)))
+            if int(self._param("GF_ACTION", 2)) == 4:
+                ap._disarm("geofence: flight termination")
+        if mode is not None and ap.armed:
+            ap.set_mode(ap.p.mode(mode))
+
+    def send_status(self) -> None:
+        """ArduPilot's FENCE_STATUS (only while the fence is enforced)."""
+        if not self.active:
+            return
+        self.v.mav.fence_status_send(int(self.breached), min(self.breach_count, 65535),
+                                     FENCE_BREACH_BOUNDARY if self.breached else FENCE_BREACH_NONE,
+                                     self.breach_time_ms)
+
+    def health_ok(self) -> bool:
+        """SYS_STATUS geofence health: False while breached."""
+        return not (self.active and self.breached)
+
