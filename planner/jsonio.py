@@ -13,7 +13,7 @@ import json
 import sys
 from typing import Any
 
-__all__ = ["loads", "dumps", "write_json", "JSONDecodeError", "SMALL_BYTES", "SMALL_ITEMS"]
+__all__ = ["loads", "dumps", "write_json", "record_type", "JSONDecodeError", "SMALL_BYTES", "SMALL_ITEMS"]
 
 #: raised by :func:`loads` (the standard library's error: ``msg``, ``lineno``, ``colno``)
 JSONDecodeError = json.JSONDecodeError
@@ -82,10 +82,27 @@ def dumps(obj: Any) -> bytes:
                       ensure_ascii=False).encode()
 
 
+def record_type(name: str, keys: tuple[str, ...]):
+    """A compact record type with fields ``keys`` (any JSON keys, keywords included) that
+    :func:`dumps` encodes as an object with those keys in order, or None without msgspec:
+    ``record(*values)`` is ~2x faster to build than a dict and untracked by the collector."""
+    ms = _msgspec()
+    if ms is None:  # pragma: no cover - exercised only without msgspec
+        return None
+    key = (name, keys)
+    if key not in _RECORDS:
+        _RECORDS[key] = ms.defstruct(name, [(k, Any) for k in keys], gc=False)
+    return _RECORDS[key]
+
+
+_RECORDS: dict = {}
+
+
 def write_json(obj: Any, stream=None) -> None:
-    """Write ``obj`` as one line of JSON to ``stream`` (default ``sys.stdout``) in one write."""
+    """Write ``obj`` (or JSON ``bytes`` already encoded) as one line to ``stream`` (default
+    ``sys.stdout``) in one write."""
     stream = sys.stdout if stream is None else stream
-    data = dumps(obj) + b"\n"
+    data = (obj if isinstance(obj, bytes) else dumps(obj)) + b"\n"
     buf = getattr(stream, "buffer", None)
     if buf is not None:
         stream.flush()

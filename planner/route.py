@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from . import jsonio
 from .costgraph import CostGraph
 from .edge_game import EdgeGameResult, edge_game_table, solve_edge_game
 from .meta_game import MetaGameResult, solve_meta_game
@@ -137,18 +138,32 @@ class SecureRoute:
 
     # -- serialisation (the `plan --json` contract) ------------------------------------------
     def to_dict(self, sample: SampledPath | None = None) -> dict[str, Any]:
+        """The ``plan --json`` document (keys are a contract: scripts rely on them)."""
+        return self._document(sample, None)
+
+    def to_json(self, sample: SampledPath | None = None) -> bytes:
+        """``to_dict`` as compact UTF-8 JSON, built for size: with msgspec the edges are typed
+        records (gc-free, encoded in C), a third of the time and memory of 10^6 edge dicts."""
+        rec = jsonio.record_type("Edge", EDGE_JSON_KEYS) if self.roadmap.n_edges >= \
+            jsonio.SMALL_ITEMS else None
+        return jsonio.dumps(self._document(sample, rec))
+
+    def _document(self, sample: SampledPath | None, record) -> dict[str, Any]:
         rm = self.roadmap
         ids = rm.node_ids
         plain = [_plain(n) for n in ids]
         # whole columns through tolist(): one pass in C instead of five numpy reads per edge
-        cols = zip([plain[i] for i in rm.tail.tolist()], [plain[i] for i in rm.head.tolist()],
-                   rm.stages.tolist(), np.asarray(self.costs.attacked, dtype=float).tolist(),
-                   np.asarray(self.costs.nominal, dtype=float).tolist(),
-                   np.asarray(self.meta.edge_usage, dtype=float).tolist(),
-                   np.asarray(self.meta.attack_marginals, dtype=float).tolist())
-        edges = [{"from": u, "to": v, "stages": k, "attacked_cost": w, "nominal_cost": m,
-                  "use_probability": q, "attack_probability": h}
-                 for u, v, k, w, m, q, h in cols]
+        cols = ([plain[i] for i in rm.tail.tolist()], [plain[i] for i in rm.head.tolist()],
+                rm.stages.tolist(), np.asarray(self.costs.attacked, dtype=float).tolist(),
+                np.asarray(self.costs.nominal, dtype=float).tolist(),
+                np.asarray(self.meta.edge_usage, dtype=float).tolist(),
+                np.asarray(self.meta.attack_marginals, dtype=float).tolist())
+        if record is not None:
+            edges = list(map(record, *cols))
+        else:
+            edges = [{"from": u, "to": v, "stages": k, "attacked_cost": w, "nominal_cost": m,
+                      "use_probability": q, "attack_probability": h}
+                     for u, v, k, w, m, q, h in zip(*cols)]
         out: dict[str, Any] = {
             "roadmap": rm.name,
             "value": self.value,
@@ -168,6 +183,11 @@ class SecureRoute:
         if sample is not None:
             out["sample"] = [_plain(n) for n in sample.nodes]
         return out
+
+
+#: the keys of each ``edges`` record of ``plan --json``, in order
+EDGE_JSON_KEYS = ("from", "to", "stages", "attacked_cost", "nominal_cost", "use_probability",
+                  "attack_probability")
 
 
 def _plain(x):

@@ -6,11 +6,12 @@ immutable.rs:299:9``, or ``arrow-schema ... ffi.rs:174:40`` when a chunk is hand
 the panic happens on a reader thread and aborts the whole process (SIGABRT), with no Python
 exception to catch. ``rerun rrd verify`` (the CLI) checks the decoding but not the hand-over to
 pyarrow that our reader does, so the file is read here exactly as :mod:`replay.summary` reads it,
-in a child process (``python -m replay.rrd_guard FILE``) with a timeout: a crash, a signal, a hang
-or rerun's own log output stay in the child, and the parent turns them into one
-:class:`~replay.errors.ReplayError` line naming the file (exit code 2 in the CLI).
+in a child process (``python -m replay.rrd_guard --serve``, one per parent process, started again
+after a crash) with a timeout: a crash, a signal, a hang or rerun's own log output stay in the
+child, and the parent turns them into one :class:`~replay.errors.ReplayError` line naming the
+file (exit code 2 in the CLI).
 
-The child prints the summary as one JSON line; :func:`guarded_summary` rebuilds the
+The child answers each request with the summary as one JSON line; :func:`guarded_summary` rebuilds the
 :class:`~replay.summary.RrdSummary` from it (the same values as an in-process read). Results are
 cached per file (path, size, modification time, strictness), so checking a file before reading
 it in-process costs one child per file.
@@ -18,12 +19,17 @@ it in-process costs one child per file.
 
 from __future__ import annotations
 
+import atexit
 import json
 import os
 import re
+import select
 import signal
 import subprocess
 import sys
+import tempfile
+import threading
+import time
 from pathlib import Path
 
 from .errors import ReplayError
@@ -31,7 +37,7 @@ from .errors import ReplayError
 __all__ = ["guarded_summary", "child_timeout", "main", "CHILD_MODULE"]
 
 CHILD_MODULE = "replay.rrd_guard"
-"""The module the child runs (``python -m CHILD_MODULE --strict|--lenient FILE``)."""
+"""The module the child runs (``python -m CHILD_MODULE --serve``: requests on stdin)."""
 
 _ROOT = str(Path(__file__).resolve().parents[1])
 _CACHE: dict[tuple, object] = {}
@@ -77,21 +83,105 @@ def guarded_summary(path: str, strict: bool, timeout: float | None = None):
 
 def _run_child(path: str, strict: bool, timeout: float):
     """The child's summary, or the ReplayError it ended with (cached like a summary)."""
-    env = dict(os.environ, RUST_BACKTRACE="0",
-               PYTHONPATH=os.pathsep.join([_ROOT, *filter(None, [os.environ.get("PYTHONPATH")])]))
-    cmd = [sys.executable, "-m", CHILD_MODULE, "--strict" if strict else "--lenient", path]
-    try:
-        r = subprocess.run(cmd, stdin=subprocess.DEVNULL, capture_output=True, text=True,
-                           errors="replace", env=env, timeout=timeout)
-    except subprocess.TimeoutExpired:        # subprocess.run has killed the child (ours)
-        return ReplayError(f"{path}: corrupt rerun recording? rerun's reader did not finish in "
-                           f"{timeout:.0f} s")
-    reply = _reply(r.stdout)
-    if r.returncode == 0 and "summary" in reply:
+    with _LOCK:
+        reply, crash = _worker().ask(path, strict, timeout)
+    if crash is not None:
+        return ReplayError(crash)
+    if "summary" in reply:
         return _summary_from_dict(reply["summary"])
-    if r.returncode == 2 and "error" in reply:
-        return ReplayError(" ".join(str(reply["error"]).split()))
-    return ReplayError(f"{path}: corrupt rerun recording (rerun's reader {_crash(r)})")
+    return ReplayError(" ".join(str(reply.get("error", "no answer")).split()))
+
+
+class _Worker:
+    """One child process that reads recordings for the parent, one request per line.
+
+    Starting Python and rerun costs ~0.7 s; a worker pays it once for every file a process
+    checks (a batch's recordings, a test session), and is started again after a crash. The
+    child's stderr goes to a temporary file, from which a crash is explained.
+    """
+
+    def __init__(self, module: str, pythonpath: str):
+        self.key = (module, pythonpath)
+        env = dict(os.environ, RUST_BACKTRACE="0", PYTHONPATH=pythonpath)
+        self.err = tempfile.TemporaryFile()
+        self.proc = subprocess.Popen([sys.executable, "-m", module, "--serve"],
+                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                     stderr=self.err, env=env)
+        self.buf = b""
+
+    @property
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def ask(self, path: str, strict: bool, timeout: float) -> tuple[dict, str | None]:
+        """(reply, None), or ({}, the one-line error) when the child crashed or hung."""
+        start = self.err.seek(0, os.SEEK_END)
+        try:
+            self.proc.stdin.write((json.dumps({"path": path, "strict": bool(strict)}) + "\n")
+                                  .encode())
+            self.proc.stdin.flush()
+        except OSError:
+            pass                                   # it died: read why below
+        deadline = time.monotonic() + timeout
+        while True:
+            line, _, rest = self.buf.partition(b"\n")
+            if _:
+                self.buf = rest
+                if line.startswith(b"{"):
+                    return _reply(line.decode(errors="replace")), None
+                continue                           # rerun's own chatter on stdout
+            left = deadline - time.monotonic()
+            ready = select.select([self.proc.stdout], [], [], max(0.0, left))[0] if left > 0 \
+                else []
+            if not ready:
+                self.close()
+                return {}, (f"{path}: corrupt rerun recording? rerun's reader did not finish in "
+                            f"{timeout:.0f} s")
+            chunk = os.read(self.proc.stdout.fileno(), 1 << 16)
+            if not chunk:                          # EOF: the child ended (a panic, a signal)
+                code = self.proc.wait()
+                self.err.seek(start)
+                err = self.err.read().decode(errors="replace")
+                return {}, (f"{path}: corrupt rerun recording (rerun's reader "
+                            f"{_crash(code, err)})")
+            self.buf += chunk
+
+    def close(self) -> None:
+        if self.alive:
+            self.proc.kill()                       # our own child, by its handle
+        self.proc.wait()
+        for f in (self.proc.stdin, self.proc.stdout, self.err):
+            try:
+                f.close()
+            except OSError:
+                pass
+
+
+_LOCK = threading.Lock()
+_WORKERS: list[_Worker] = []
+
+
+def _worker() -> _Worker:
+    """The live worker for the current CHILD_MODULE and PYTHONPATH (started when needed)."""
+    pythonpath = os.pathsep.join([_ROOT, *filter(None, [os.environ.get("PYTHONPATH")])])
+    key = (CHILD_MODULE, pythonpath)
+    if _WORKERS and (_WORKERS[0].key != key or not _WORKERS[0].alive):
+        _WORKERS.pop().close()
+    if not _WORKERS:
+        _WORKERS.append(_Worker(*key))
+    return _WORKERS[0]
+
+
+@atexit.register
+def _stop_workers() -> None:
+    while _WORKERS:
+        w = _WORKERS.pop()
+        try:
+            w.proc.stdin.close()                   # the child's loop ends at EOF
+            w.proc.wait(timeout=2)
+        except (OSError, subprocess.TimeoutExpired):
+            pass
+        w.close()
 
 
 def _summary_from_dict(d: dict):
@@ -113,38 +203,47 @@ def _reply(stdout: str) -> dict:
     return out if isinstance(out, dict) else {}
 
 
-def _crash(r: subprocess.CompletedProcess) -> str:
+def _crash(returncode: int, stderr: str) -> str:
     """How the child ended: the panic's source location and message, the signal, or the code."""
-    m = _PANIC.search(r.stderr or "")
+    m = _PANIC.search(stderr or "")
     if m:
         what = " ".join(m.group(2).split())[:160]
         return f"crashed: panicked at {m.group(1)}" + (f": {what}" if what else "")
-    if r.returncode < 0:
+    if returncode < 0:
         try:
-            name = signal.Signals(-r.returncode).name
+            name = signal.Signals(-returncode).name
         except ValueError:
-            name = f"signal {-r.returncode}"
+            name = f"signal {-returncode}"
         return f"was killed by {name}"
-    tail = " ".join((r.stderr or "").split())[-160:]
-    return f"failed with exit code {r.returncode}" + (f": {tail}" if tail else "")
+    tail = " ".join((stderr or "").split())[-160:]
+    return f"failed with exit code {returncode}" + (f": {tail}" if tail else "")
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Child entry point: ``python -m replay.rrd_guard --strict|--lenient FILE``; prints
-    ``{"summary": ...}`` (exit 0) or ``{"error": ...}`` (exit 2) as one JSON line."""
+def _answer(path: str, strict: bool) -> dict:
     import dataclasses
 
     from .summary import summarize_here
 
-    mode, path = list(sys.argv[1:] if argv is None else argv)
-    strict = mode != "--lenient"
     try:
-        s = summarize_here(path, strict=strict)
+        return {"summary": dataclasses.asdict(summarize_here(path, strict=strict))}
     except ReplayError as exc:
-        print(json.dumps({"error": str(exc)}), flush=True)
-        return 2
-    print(json.dumps({"summary": dataclasses.asdict(s)}), flush=True)
-    return 0
+        return {"error": str(exc)}
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Child entry point. ``python -m replay.rrd_guard --serve``: one JSON request
+    ``{"path", "strict"}`` per stdin line, one ``{"summary": ...}`` or ``{"error": ...}`` line
+    back, until EOF. ``--strict|--lenient FILE``: one answer (exit 0, or 2 for an error)."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    if args == ["--serve"]:
+        for line in sys.stdin:
+            req = json.loads(line)
+            print(json.dumps(_answer(req["path"], bool(req["strict"]))), flush=True)
+        return 0
+    mode, path = args
+    out = _answer(path, mode != "--lenient")
+    print(json.dumps(out), flush=True)
+    return 2 if "error" in out else 0
 
 
 if __name__ == "__main__":  # pragma: no cover - the child process

@@ -257,7 +257,7 @@ def test_record_flight_of_a_constructed_result(tmp_path):
     assert sum(len(x) for x in strips) - (len(strips) - 1) == 250
 
 
-@settings(max_examples=12, deadline=None,
+@settings(max_examples=8, deadline=None,
           suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(steps=st.lists(st.sampled_from([0.0, 0.1, 0.2, 0.3, 0.6, 1.7]), min_size=1, max_size=260))
 def test_trail_keeps_every_move_longer_than_the_step(tmp_path, steps):

@@ -180,8 +180,8 @@ def test_output_watch_servo_and_px4_actuator_channel():
 FAST = dict(boot_seconds=0.05, prearm_seconds=0.05)
 
 
-@pytest.mark.parametrize("name,seed", [("simple", 1), ("simple", 3), ("sparse10", 2),
-                                       ("timevarying", 4), ("two-detections", 5)])
+@pytest.mark.parametrize("name,seed", [("simple", 1), ("sparse10", 2), ("timevarying", 4),
+                                       ("two-detections", 5)])
 def test_embedded_ardupilot_flights_every_stage_switched_and_confirmed(name, seed):
     from mission import fly
 

@@ -92,3 +92,14 @@ def test_nan_in_a_big_file_is_named(big, tmp_path):
     p = _write(tmp_path, big, text)
     with pytest.raises(RoadmapError, match=r"edges\[3\]\.stage_cost: contains NaN"):
         load_roadmap(p)
+
+
+def test_plan_json_of_a_big_route_is_its_dict(big):
+    """``to_json`` (typed edge records) encodes exactly ``to_dict`` (the ``plan --json`` keys)."""
+    from planner.route import EDGE_JSON_KEYS, solve
+
+    route = solve(_generic(big))
+    sample = route.sample(2)
+    doc = json.loads(route.to_json(sample))
+    assert doc == json.loads(json.dumps(route.to_dict(sample)))
+    assert list(doc["edges"][0]) == list(EDGE_JSON_KEYS) and len(doc["edges"]) == len(big["edges"])

@@ -106,6 +106,7 @@ def _calibrate(job) -> dict[str, Any]:
         vehicle_options=p.get("vehicle"))
     cal = flights.fit(p.get("weights"))
     path = _job_file(job, p["costs"])
+    os.makedirs(os.path.dirname(path), exist_ok=True)
     write_json_atomic(path, costs_document(cal, flights))
     half = (cal.high - cal.low) / 2
     out: dict[str, Any] = {"stage_cost": cal.stage_cost.tolist(), "costs": path,

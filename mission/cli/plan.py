@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 
 from planner import SOLVERS
 from planner.errors import GameError
@@ -127,7 +126,7 @@ def run_plan(args) -> int:
 
         record_plan(route, rrd=args.rrd, spawn=args.spawn, sample=sample)
     if args.json:
-        write_json(route.to_dict(sample))
+        write_json(route.to_json(sample))
         return 0
     print(render_plan(route, sample, args.seed))
     return 0
