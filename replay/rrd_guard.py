@@ -174,14 +174,8 @@ def _worker() -> _Worker:
 
 @atexit.register
 def _stop_workers() -> None:
-    while _WORKERS:
-        w = _WORKERS.pop()
-        try:
-            w.proc.stdin.close()                   # the child's loop ends at EOF
-            w.proc.wait(timeout=2)
-        except (OSError, subprocess.TimeoutExpired):
-            pass
-        w.close()
+    while _WORKERS:                                # the child keeps no state: end it now
+        _WORKERS.pop().close()
 
 
 def _summary_from_dict(d: dict):

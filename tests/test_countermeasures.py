@@ -20,7 +20,7 @@ os.environ["MAVLINK20"] = "1"
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import assume, given, settings, strategies as st
 
 from mission import fly
 from mission.cli.fly import COUNTERMEASURE_NAMES
@@ -69,7 +69,10 @@ def test_glitch_moves_true_track_by_minus_offset_within_settling_time(north, eas
     assert np.linalg.norm(g.truth(ref)[:2] - ref[:2]) < 4 * o.noise   # on the plan before
     on()
     t_glitch = 10.0
-    big = size > o.gate * o.pos_noise + 4 * o.noise       # rejected by the innovation gate
+    gate = o.gate * o.pos_noise                           # the innovation gate, metres
+    # within 4 sigma of the gate noise decides which fixes pass: no clean property there
+    assume(abs(size - gate) > 4 * o.noise)
+    big = size > gate                                     # rejected by the innovation gate
     taken = t_glitch + (o.reject_timeout if big else 4 * o.ekf_tau) + 1.0 / o.rate_hz
     if big:                            # the EKF rejects it first: reported, the vehicle unmoved
         g.advance(t_glitch + 0.5 * o.reject_timeout)
