@@ -11,6 +11,7 @@ from types import SimpleNamespace
 
 os.environ["MAVLINK20"] = "1"
 
+import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
@@ -89,8 +90,9 @@ def test_stored_form_verifies_and_a_changed_item_does_not(n, radius, alt, ap, dx
     assert compare_items(items, got, autopilot=ap, skip_home=False) == []
     moved = [replace(got[0], x=got[0].x + dx)] + got[1:]
     assert "x/y" in compare_items(items, moved, autopilot=ap, skip_home=False)[0]
-    if ap == 3:   # ArduPilot drops the fence altitude, keeps the rally one as int16 m
-        assert got[0].z == 0.0 and got[0].frame == 0 and got[2].z == float(int(alt))
+    if ap == 3:   # ArduPilot drops the fence altitude, keeps the rally one as int16 m (of the
+        # float32 that MAVLink carries: 1.9999999999999858 arrives as 2.0)
+        assert got[0].z == 0.0 and got[0].frame == 0 and got[2].z == float(int(np.float32(alt)))
 
 
 # ------------------------------------------------------------------ upload + verify on the embedded vehicle
