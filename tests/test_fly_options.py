@@ -76,3 +76,11 @@ def test_steps_in_order_fly_the_sortie():
     r = s.result()
     assert r.completed and r.seed == 2 and len(r.stages) == s.mission.n_stages
     assert s.streams.restored and s.vehicle.state().armed is False
+
+
+def test_speed_limits_agree_across_rooms():
+    """The vehicle (a lower room) keeps its own copy of the speed-up limit: the same value."""
+    from mission.flight.options import MAX_SPEEDUP
+    from mission.vehicle import sim
+
+    assert sim.MAX_SPEEDUP == MAX_SPEEDUP

@@ -17,6 +17,8 @@ from mission.flight.attacker import ATTACK_POLICIES
 from planner import SOLVERS
 from mission.flight.physical_attack import PHYSICAL_ATTACKS
 
+from mission.flight.options import MAX_RUNS, MAX_SPEEDUP  # the limits `fly` / `simulate` share
+
 __all__ = ["ACTIONS", "GENERATE_KINDS", "ACCOUNTINGS", "DEFAULT_RUNS", "JOB_KEYS", "TOP_KEYS",
            "GENERATE_KEYS", "Bad", "check_value", "check_keys", "check_job", "sweep_axes",
            "assign", "show"]
@@ -28,14 +30,10 @@ DEFAULT_RUNS = 10_000
 """Sorties of a simulate job without ``runs``."""
 MAX_JOBS = 100_000
 """Largest expanded batch (sweep points x repeats, all tables): ~3 s to expand, one row each."""
-MAX_RUNS = 100_000_000
-"""Largest ``runs`` of a simulate job: the Monte Carlo keeps ~24 bytes per sortie (2.4 GB)."""
 MAX_NODES = 10_000_000
 """Largest generated roadmap (``generate.n``); a complete DAG has n(n-1)/2 edges, so
 ``kind = "complete"`` stops at :data:`MAX_COMPLETE_N`."""
 MAX_COMPLETE_N = 4_000
-MAX_SPEEDUP = 1e6
-"""Largest ``speedup`` of the embedded vehicle (sim time / wall time)."""
 JOB_KEYS = ("name", "action", "roadmap", "generate", "seed", "runs", "repeat", "sweep",
             "stage_cost", "r1", "r2", "s11", "stages", "detections", "attack_budget", "stop",
             "solver", "track", "accounting", "connect", "speedup", "attacker_seed",

@@ -12,14 +12,17 @@ import os
 from dataclasses import dataclass, field, fields, replace
 from typing import Any, Callable
 
-__all__ = ["MAX_SPEEDUP", "MAX_RUNS", "FlightOptions", "LinkOptions", "AttackOptions", "RecordingOptions", "TimingOptions",
+__all__ = ["MAX_SPEEDUP", "MAX_RUNS", "FlightOptions", "LinkOptions", "AttackOptions",
+           "RecordingOptions", "TimingOptions",
            "EmbeddedOptions", "KEYWORDS"]
 
 
-#: the fastest simulated clock a vehicle accepts (a larger one is a typo, and overflows time fields)
+#: the fastest simulated clock a vehicle accepts (a larger one is a typo, and overflows time
+#: fields); the embedded vehicle's own limit, ``mission.vehicle.sim.MAX_SPEEDUP``, is the same
 MAX_SPEEDUP = 1e6
 #: the most sorties one ``simulate`` / batch job runs
 MAX_RUNS = 100_000_000
+
 
 @dataclass(frozen=True)
 class LinkOptions:
