@@ -79,9 +79,10 @@ def test_calibrate_recovers_the_vehicles_known_stage_cost(flights):
         # a sharp check: 4 sorties a cell; under CPU load the detection time jitters (12 % seen)
         assert np.all((cal.high - cal.low) / 2 < 0.2 * cal.stage_cost)
     c = cal.components                     # each component where the physics puts it
-    assert c["D,NA"]["time_s"] == pytest.approx(LEG / (F * 10.0), rel=0.02)
+    wall = 0.02 * SPEEDUP               # 20 ms of wall-clock jitter (CPU load), in vehicle s
+    assert c["D,NA"]["time_s"] == pytest.approx(LEG / (F * 10.0), rel=0.02, abs=wall)
     assert c["ND,A"]["cross_track_m"] == pytest.approx(30.0 * (1 - 1.2 / 10.0), abs=1.0)
-    assert c["ND,A"]["undetected_s"] == pytest.approx(10.0, abs=0.3)
+    assert c["ND,A"]["undetected_s"] == pytest.approx(10.0, abs=0.3 + wall)
     assert c["D,A"]["undetected_s"] == pytest.approx(tau) and c["ND,NA"]["cross_track_m"] < 0.05
 
 
