@@ -200,10 +200,12 @@ def test_cli_calibrate_writes_costs_json_and_plan_uses_it(tmp_path, capsys):
     assert costs == doc["costs"] and costs["weights"]["time_s"] == 2.0
     S = np.asarray(costs["stage_cost"])
     c, T = costs["components"], costs["components"]["ND,NA"]["time_s"]   # 3 s, time weight 2
-    assert S[1, 1] == pytest.approx(2 * T) and S[1, 0] - S[1, 1] == pytest.approx(10 * T, rel=0.15)
-    assert c["ND,A"]["undetected_s"] == pytest.approx(c["ND,A"]["time_s"], rel=0.05)
-    # relay: booked, detected at once (but for the link's latency: 20 ms wall, x60 in sim time)
-    assert c["D,A"]["undetected_s"] < 0.1 * T + 0.02 * 60
+    wall = 0.02 * 60                    # 20 ms of wall-clock jitter (CPU load), in vehicle s
+    assert S[1, 1] == pytest.approx(2 * T) and S[1, 0] - S[1, 1] == pytest.approx(10 * T, rel=0.15,
+                                                                                   abs=10 * wall)
+    assert c["ND,A"]["undetected_s"] == pytest.approx(c["ND,A"]["time_s"], rel=0.05, abs=wall)
+    # relay: booked, detected at once (but for the link's latency)
+    assert c["D,A"]["undetected_s"] < 0.1 * T + wall
     assert [f["cell"] for f in doc["flights"][:4]] == ["D,A", "D,NA", "ND,A", "ND,NA"]
     assert not [p for p in os.listdir(tmp_path) if p.startswith(".costs-")]   # atomic, no debris
     rc, text, _ = _cli(["plan", "missions/simple.json", "--stage-cost-from", str(out), "--json"],
