@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import importlib
 
-__all__ = ["LazyModule", "sparse", "csgraph", "optimize", "spatial"]
+__all__ = ["LazyModule", "optional_module", "sparse", "csgraph", "optimize", "spatial"]
 
 
 class LazyModule:
@@ -37,3 +37,17 @@ sparse = LazyModule("scipy.sparse")
 csgraph = LazyModule("scipy.sparse.csgraph")
 optimize = LazyModule("scipy.optimize")
 spatial = LazyModule("scipy.spatial")
+
+
+_OPTIONAL: dict = {}
+
+
+def optional_module(name: str):
+    """Module ``name`` imported at the first call, or None when it is not installed (cached):
+    for dependencies with a standard-library or SciPy fallback (msgspec, highspy)."""
+    if name not in _OPTIONAL:
+        try:
+            _OPTIONAL[name] = importlib.import_module(name)
+        except ImportError:  # pragma: no cover - exercised only without the package
+            _OPTIONAL[name] = None
+    return _OPTIONAL[name]

@@ -13,6 +13,8 @@ import json
 import sys
 from typing import Any
 
+from ._lazy import optional_module
+
 __all__ = ["loads", "dumps", "write_json", "record_type", "JSONDecodeError", "SMALL_BYTES", "SMALL_ITEMS"]
 
 #: raised by :func:`loads` (the standard library's error: ``msg``, ``lineno``, ``colno``)
@@ -21,19 +23,11 @@ JSONDecodeError = json.JSONDecodeError
 #: more than it saves on a small file or result (``plan missions/simple.json --json``)
 SMALL_BYTES = 1 << 16
 SMALL_ITEMS = 2000
-_MSGSPEC: list = []
 
 
 def _msgspec():
     """msgspec with its json submodule, or None if it is not installed (imported at first use)."""
-    if not _MSGSPEC:
-        try:
-            import msgspec
-            import msgspec.json  # noqa: F401  (the submodule)
-        except ImportError:  # pragma: no cover - exercised only without msgspec
-            msgspec = None
-        _MSGSPEC.append(msgspec)
-    return _MSGSPEC[0]
+    return optional_module("msgspec.json") and optional_module("msgspec")
 
 
 def loads(raw: bytes | str) -> Any:

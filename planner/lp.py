@@ -12,22 +12,18 @@ import threading
 
 import numpy as np
 
+from ._lazy import optional_module
 from .errors import MetaGameError
 
 __all__ = ["solve_game_highs"]
 
-_HS: list = []  # [highspy module or None], filled at the first LP (its import costs ~15 ms)
 
 
 def _highspy():
-    """highspy (a dependency), or None if missing: scipy's linprog is then the fallback."""
-    if not _HS:
-        try:
-            import highspy
-        except ImportError:  # pragma: no cover - exercised only without highspy
-            highspy = None
-        _HS.append(highspy)
-    return _HS[0]
+    """highspy (a dependency; ~15 ms to import, so at the first LP), or None if missing:
+    scipy's linprog is then the fallback."""
+    return optional_module("highspy")
+
 
 _LOCAL = threading.local()  # one Highs object per thread: a Highs instance is not thread-safe
 _BANNER_LOCK = threading.Lock()

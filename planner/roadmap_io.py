@@ -18,7 +18,7 @@ from .roadmap_schema import FAST_MIN_BYTES, no_gc
 if TYPE_CHECKING:
     from .roadmap import Roadmap
 
-__all__ = ["load_roadmap", "save_roadmap"]
+__all__ = ["load_roadmap", "save_roadmap", "read_bytes"]
 
 
 def load_roadmap(path) -> Roadmap:
@@ -46,16 +46,21 @@ def load_roadmap(path) -> Roadmap:
     from .roadmap import roadmap_from_dict   # (planner.roadmap re-exports this module)
 
     name = os.fspath(path)
+    raw = read_bytes(name, directory="is a directory, not a roadmap file")
+    return roadmap_from_dict(_parse_json(raw, name), path=name)
+
+
+def read_bytes(name: str, *, directory: str = "is a directory") -> bytes:
+    """The bytes of file ``name``; a one-line RoadmapError naming it when it cannot be read."""
     try:
         with open(name, "rb") as f:
-            raw = f.read()
+            return f.read()
     except FileNotFoundError:
         raise RoadmapError("file not found", path=name) from None
     except IsADirectoryError:
-        raise RoadmapError("is a directory, not a roadmap file", path=name) from None
+        raise RoadmapError(directory, path=name) from None
     except OSError as err:
         raise RoadmapError(f"cannot read file: {err.strerror}", path=name) from None
-    return roadmap_from_dict(_parse_json(raw, name), path=name)
 
 
 def _parse_json(raw: bytes, name: str):

@@ -71,15 +71,9 @@ def role_of(text, where: str, path: str | None, *, strict: bool = True) -> str |
 
 def read_json(path: str) -> object:
     """Parse a JSON file; RoadmapError naming the file on any read or syntax problem."""
-    try:
-        with open(path, "rb") as f:
-            raw = f.read()
-    except FileNotFoundError:
-        raise RoadmapError("file not found", path=path) from None
-    except IsADirectoryError:
-        raise RoadmapError("is a directory", path=path) from None
-    except OSError as err:
-        raise RoadmapError(f"cannot read file: {err.strerror}", path=path) from None
+    from ..roadmap_io import read_bytes
+
+    raw = read_bytes(path)
     try:
         return json.loads(raw)
     except json.JSONDecodeError as err:
