@@ -55,6 +55,7 @@ TYPES = _TYPES = frozenset({"MISSION_CURRENT", "MISSION_ITEM_REACHED", "GLOBAL_P
                     "NAMED_VALUE_INT", "HEARTBEAT"})
 _REPORT = re.compile(r"^(ATTACK|DETECTED) seq=(\d+)")
 _ARMED = 128
+_IN_PROGRESS = 5     # MAV_RESULT_IN_PROGRESS: the command runs on, the wait goes on
 _NAN = math.nan
 _DEG = math.pi / 180.0 * 6378137.0
 
@@ -137,7 +138,9 @@ class Scheduler(Switching, StageBook):
         self._wait_since: float | None = None       # in an ACK wait since (wall)
         self._free_since = -math.inf                # the last ACK wait ended (wall)
         self._gap: tuple[float, float, float] | None = None
-        self._ack_wall: float | None = None
+        self._ack_wall: float | None = None         # the awaited command's final ACK came (wall)
+        self._wait_deadline: float | None = None    # the wait's nominal give-up (wall)
+        self._wait_command = -1
         self._latest_mc = -1
         self._next_reconnect = 0.0
         self.link, self._sub, self._rx = None, None, None
@@ -165,18 +168,23 @@ class Scheduler(Switching, StageBook):
         could have seen it, i.e. was not in one ACK wait all along (the rule the .tlog
         reconstruction applies, on the same clock; the loop's own check may come too late on
         a busy machine)."""
-        t = time.time()
+        t = getattr(msg, "_rx_wall", None) or time.time()   # the stamp its .tlog record has
         a, self._wall_rx = self._wall_rx, t
         self._last_rx = time.monotonic()
+        mtype = msg.get_type()
         if self.lost_at is None:
-            tau = noticed_silence(a, t, self.silence, self._free_since, self._wait_since)
+            waiting, free = self._wait_since, self._free_since
+            end = self._ack_wall if self._ack_wall is not None else self._wait_deadline
+            if waiting is not None and end is not None and t > end:
+                waiting, free = None, max(free, end)   # the wait was over (ACK or nominal give-up)
+            tau = noticed_silence(a, t, self.silence, free, waiting)
             if tau is not None:
                 self._gap = (a, t, tau)
-        mtype = msg.get_type()
         if mtype == "MISSION_CURRENT":
             self._latest_mc = int(msg.seq)
             msg._rx_t = self._last_rx - self.t0   # arrival, to order it against a link loss
-        elif mtype == "COMMAND_ACK" and self._wait_since is not None:
+        elif mtype == "COMMAND_ACK" and self._wait_since is not None and \
+                int(msg.command) == self._wait_command and int(msg.result) != _IN_PROGRESS:
             self._ack_wall = t
 
     def now(self) -> float:
@@ -322,7 +330,10 @@ class Scheduler(Switching, StageBook):
 
     def _check_link(self) -> None:
         now = time.monotonic()
-        if self.lost_at is None and now - self._last_rx > self.silence:
+        # not before the last wait's nominal end: a message stamped before it was read in the
+        # wait (the rule _on_any applies to each arrival, and the .tlog rebuild too)
+        if self.lost_at is None and now - self._last_rx > self.silence and \
+                time.time() > self._free_since:
             self.lost_at = now
             self.loss_since_mc = True
             self.link_losses.append([self._last_rx - self.t0, _NAN])

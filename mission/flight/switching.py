@@ -37,28 +37,43 @@ class Switching(_Base):
                 else f"param{act.index}={params[act.index - 1]:g}")
         text = f"{command_name(cmd).replace('MAV_CMD_', '')}({args})"
         link, t_start = self.link, time.monotonic()
-        self._wait_since, self._ack_wall = time.time(), None
+        self._ack_wall, self._wait_deadline, self._wait_command = None, None, int(cmd)
+        self._wait_since = time.time()
         try:
             out = self._command_wait(link, cmd, params, text, valid_seq, t_start)
             cm = getattr(self, "countermeasure", None)
             if cm is not None and out[2] and out[1] != "SUPERSEDED":
                 cm.switch(on, self.now())
             return out
-        finally:   # the wait ended when the ACK arrived (or now, on a give-up)
-            self._wait_since = None
-            self._free_since = self._ack_wall if self._ack_wall is not None else time.time()
+        finally:   # the wait ended when the ACK arrived, or at the nominal give-up
+            end = self._ack_wall if self._ack_wall is not None else self._wait_deadline
+            self._wait_since, self._wait_deadline = None, None
+            self._free_since = end if end is not None else time.time()
+
+    def _nominal_give_up(self, sent: list[float], after: float | None = None) -> None:
+        """The wait's give-up on the .tlog's clock, as :mod:`replay.tlog_commands` infers it from
+        the send stamps alone: one re-send spacing after the last send (``command_timeout``
+        while there is one send), or 4 spacings after an IN_PROGRESS at ``after``. Judging the
+        link's silence against this, not against when a busy loop really woke, lets a rebuilt
+        record notice the same losses as the live one."""
+        step = (sent[-1] - sent[0]) / (len(sent) - 1) if len(sent) > 1 else self.command_timeout
+        self._wait_deadline = after + 4 * step if after is not None else sent[-1] + step
 
     def _command_wait(self, link: Any, cmd: int, params: Any, text: str, valid_seq: int | None,
                       t_start: float) -> tuple[str, str, int, float]:
         sends, result = 0, MavResult.TIMEOUT
         try:
             with link.subscribe({"COMMAND_ACK"}, lambda a: int(a.command) == cmd) as sub:
+                sent: list[float] = []
                 for confirmation in range(self.command_retries + 1):
                     if confirmation and valid_seq is not None and self._latest_mc != valid_seq:
                         return text, "SUPERSEDED", sends, time.monotonic() - t_start
-                    link.send(link.mav.command_long_encode(link.target_system, link.target_component,
-                                                           cmd, confirmation, *params))
+                    msg = link.mav.command_long_encode(link.target_system, link.target_component,
+                                                       cmd, confirmation, *params)
+                    link.send(msg)
                     sends += 1
+                    sent.append(getattr(msg, "_tx_wall", None) or time.time())
+                    self._nominal_give_up(sent)
                     deadline = time.monotonic() + self.command_timeout
                     ack = None
                     while (left := deadline - time.monotonic()) > 0:
@@ -66,6 +81,7 @@ class Switching(_Base):
                         if ack is None or mav_result(ack.result) != MavResult.IN_PROGRESS:
                             break
                         deadline = time.monotonic() + 4 * self.command_timeout
+                        self._nominal_give_up(sent, getattr(ack, "_rx_wall", None) or time.time())
                     if ack is not None:
                         result = mav_result(ack.result)
                         break

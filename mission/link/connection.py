@@ -38,7 +38,7 @@ from pymavlink import mavutil
 from planner.errors import LinkError
 
 from mission.link.items import TRANSFER_MESSAGES
-from mission.link.io import MAV_AUTOPILOT_INVALID, MAV_TYPE_GCS, LinkIO, Subscription, Tlog
+from mission.link.io import MAV_AUTOPILOT_INVALID, MAV_TYPE_GCS, LinkIO, Subscription, Tlog, tlog_time
 from mission.link.url import LinkURL, load_signing_key, parse_url
 
 __all__ = ["LinkURL", "parse_url", "open_link", "Link", "Subscription", "load_signing_key",
@@ -122,8 +122,9 @@ class Link(LinkIO):
     def _dispatch(self, msg: Any) -> None:
         self.received += 1
         mtype = msg.get_type()
+        msg._rx_wall = t = tlog_time()  # the arrival's time, as its .tlog record has it
         if self._tlog is not None:   # the record number orders the flight's start (transfer_n)
-            msg._tlog_n = self._tlog.write(msg.get_msgbuf())
+            msg._tlog_n = self._tlog.write(msg.get_msgbuf(), t)
             if mtype in TRANSFER_MESSAGES:
                 self.transfer_n = msg._tlog_n
         if mtype == "HEARTBEAT":

@@ -29,7 +29,7 @@ except ImportError:  # pragma: no cover
 from mission.link.items import TRANSFER_MESSAGES
 from planner.errors import LinkError
 
-__all__ = ["Subscription", "Tlog", "LinkIO"]
+__all__ = ["Subscription", "Tlog", "LinkIO", "tlog_time"]
 
 MAV_TYPE_GCS = 6
 MAV_AUTOPILOT_INVALID = 8
@@ -85,6 +85,14 @@ class Subscription:
 
 
 
+def tlog_time() -> float:
+    """The wall time now as a .tlog stores it: whole microseconds, the low 2 bits clear (pymavlink
+    keeps the link number there), read back as ``usec * 1e-6``, the float pymavlink gives. A
+    message stamped with it carries the very time its record in the .tlog has, so a rule judged
+    live on these stamps judges the same when a log is rebuilt (:mod:`replay.tlog_stages`)."""
+    return (int(time.time() * 1e6) & ~3) * 1.0e-6
+
+
 class Tlog:
     """A .tlog writer: per message an 8-byte big-endian microsecond timestamp, then the raw packet."""
 
@@ -96,9 +104,10 @@ class Tlog:
         self._lock = threading.Lock()
         self.count = 0
 
-    def write(self, buf: bytes) -> int:
-        """Append one record; its number in the file (1, 2, ...: the .tlog's order)."""
-        usec = int(time.time() * 1e6) & ~3
+    def write(self, buf: bytes, t: float | None = None) -> int:
+        """Append one record stamped ``t`` (a :func:`tlog_time`; now if None); its number in the
+        file (1, 2, ...: the .tlog's order)."""
+        usec = int(round(t * 1e6)) if t is not None else int(time.time() * 1e6) & ~3
         with self._lock:
             if not self._f.closed:
                 self._f.write(struct.pack(">Q", usec) + bytes(buf))
@@ -219,7 +228,8 @@ class LinkIO:
 
     def _on_sent(self, msg: Any) -> None:
         if self._tlog is not None:
-            n = self._tlog.write(msg.get_msgbuf())
+            msg._tx_wall = t = tlog_time()          # the send's time, as its .tlog record has it
+            n = self._tlog.write(msg.get_msgbuf(), t)
             if msg.get_type() in TRANSFER_MESSAGES:
                 self.transfer_n = n
 
