@@ -40,6 +40,7 @@ import numpy as np
 from .costgraph import CostGraph
 from .errors import MetaGameError, SolverLimitError
 from .flow import finish_flow
+from .maxflow import max_flow, unlimited_path
 from .meta_result import MetaGameResult, budget_semantics, require_nonnegative_attacked
 from .shortest_path import SMALL_NNZ, CsrDijkstra
 
@@ -107,7 +108,8 @@ def parametric_meta_game(graph: CostGraph, *, budget: int = 1, tol: float = 1e-9
                        q=q, value=value, budget=budget, B=B, att=None, heur=heur, tol=tol,
                        t0=t0, rounds=runs,
                        what=f"parametric min-cost flow (successive shortest paths: {runs} "
-                            f"runs on {arcs.size} arcs, {how}, B={B}, at-most-B game)")
+                            f"runs and {net.phases} max-flow phases on {arcs.size} arcs, {how}, "
+                            f"B={B}, at-most-B game)")
 
 
 class _Network:
@@ -172,6 +174,9 @@ class _Network:
         self.csr = CsrDijkstra(np.zeros(self.keys.size), self.cols, indptr, n)
         self.cap_eps = 1e-12 * max(1.0, float(np.max(cap1[np.isfinite(cap1)], initial=1.0)))
         self.cost_list = self.cost.tolist()
+        self.phases = 0
+        # reduced costs this small are zero (potentials are sums of costs: relative rounding)
+        self.rc_eps = 1e-11 * max(1.0, float(np.max(np.abs(self.cost), initial=1.0)))
         self.cap_list = self.cap.tolist()
 
     def _regroup(self, groups: set, f: list, gcost: np.ndarray, gbest: list) -> None:
@@ -189,12 +194,38 @@ class _Network:
             gcost[gi] = bc
             gbest[gi] = best
 
+    def _phase(self, pi: np.ndarray, f: np.ndarray):
+        """Push the maximum flow through the arcs of zero reduced cost (all of them lie on
+        paths as long as the one just found; Ahuja, Magnanti, Orlin, Sec. 9.8). Updates ``f``;
+        returns ``(sent, changed arcs, cost added)``, the unit flow on an unlimited path
+        (the optimum is ``t = 0``), or None when rounding left no admissible path."""
+        rc = self.cost + pi[self.tail] - pi[self.head]
+        room = self.cap - f
+        adm = np.flatnonzero((np.abs(rc) <= self.rc_eps) & ((room > self.cap_eps) |
+                                                            (f > self.cap_eps)))
+        if adm.size == 0:
+            return None
+        tl, hd, fw = self.tail[adm], self.head[adm], room[adm]
+        free = unlimited_path(self.n, tl, hd, fw, self.s, self.t)
+        if free is not None:
+            x = np.zeros(self.J)
+            x[adm[free]] = 1.0
+            return x
+        self.phases += 1
+        sent, pushed = max_flow(self.n, tl, hd, fw, f[adm], self.s, self.t, self.cap_eps)
+        if not sent > 0.0:
+            return None
+        moved = np.flatnonzero(pushed)
+        j = adm[moved]
+        f[j] = np.maximum(f[j] + pushed[moved], 0.0)
+        return sent, j.tolist(), float(self.cost[j] @ pushed[moved])
+
     def solve(self, B: int, limit: int) -> tuple[np.ndarray, np.ndarray, int, str]:
         """SSP until the breakpoint where ``l d - G(d) >= B kappa``; returns the flow per arc
         scaled to one unit, the optimal potentials, the number of runs and how it ended."""
         J, target, n = self.J, B * self.kappa, self.n
         gcost, gbest = self.gcost.copy(), list(self.gbest)
-        f = [0.0] * J
+        f = np.zeros(J)
         pi = np.zeros(n)
         prev = None              # (pi, slope) of the last segment
         d = g = 0.0
@@ -214,8 +245,21 @@ class _Network:
                 pi0, slope0 = prev
                 h0 = slope0 * d - g
                 lam = (h - target) / (h - h0) if h > h0 else 0.0
-                return np.array(f) / d, lam * pi0 + (1.0 - lam) * pi, runs, "breakpoint"
-            # the augmenting path: per node pair, the candidate its CSR entry came from
+                return f / d, lam * pi0 + (1.0 - lam) * pi, runs, "breakpoint"
+            # every path of this length at once: the max flow of the admissible network
+            phase = self._phase(pi, f)
+            if isinstance(phase, np.ndarray):
+                return phase, pi, runs, "unlimited path (t = 0)"
+            if phase is not None:
+                sent, changed, dg = phase
+                g += dg
+                self._regroup({self.group_of[j] for j in changed} |
+                              {self.group_of[j + J] for j in changed}, f, gcost, gbest)
+                d += sent
+                prev = (pi, slope)
+                continue
+            # (rounding hid the admissible arcs) the shortest path alone: per node pair, the
+            # candidate its CSR entry came from
             pairs, v = [], self.t
             while v != self.s:
                 u = int(pred[v])

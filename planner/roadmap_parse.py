@@ -208,8 +208,8 @@ def _edge_specs(edges, keys, top, path):
             if v is None:
                 raise RoadmapError("must not be null (leave the key out instead)", path=path,
                                    field=field)
-            try:
-                key = freeze(v)
+            try:   # a cache key only (1 and 1.0 parse apart, then dedupe by value below)
+                key = repr(v) if type(v) is list else freeze(v)
             except RecursionError:
                 raise RoadmapError("nested too deeply", path=path, field=field) from None
             j = by_value.get(key)

@@ -216,8 +216,10 @@ def edge_costs(roadmap: Roadmap, *, detections: int | None = None,
     games: list = []
     stages = np.asarray(roadmap.stages, dtype=np.int64)
     cidx = np.asarray(roadmap.cost_index, dtype=np.int64)
+    by_spec = np.argsort(cidx, kind="stable")          # the edges of spec c: one slice each
+    cut = np.searchsorted(cidx[by_spec], np.arange(len(roadmap.stage_costs) + 1)).tolist()
     for c, spec in enumerate(roadmap.stage_costs):
-        sel = np.flatnonzero(cidx == c)
+        sel = by_spec[cut[c]:cut[c + 1]]
         S = np.asarray(spec, dtype=float)
         if S.ndim == 2:
             kmax = int(stages[sel].max()) if sel.size else 1

@@ -70,5 +70,8 @@ def test_runs_count_and_message():
     r = parametric_meta_game(g)
     ref = solve_meta_game(g, solver="flow")
     assert abs(r.value - ref.value) <= 1e-9 * ref.value
-    assert r.rounds >= len(r.paths) and "successive shortest paths" in r.message
+    # one shortest-path run per path length (each run's max-flow phase sends all the paths of
+    # that length), not one per path
+    assert r.rounds <= len(r.paths) + 1 and "successive shortest paths" in r.message
+    assert "max-flow phases" in r.message
     assert np.isclose(r.attack_marginals.sum(), 1.0)

@@ -1,0 +1,156 @@
+"""Maximum flow with real-valued capacities on a residual network (scipy's Dinic, rescaled).
+
+The parametric meta-game solver (:mod:`planner.parametric`) walks the breakpoints of the
+min-cost-flow function ``G(d)``; between two breakpoints every augmenting path has the same
+length, i.e. is a path of the *admissible* network (arcs of zero reduced cost). On roadmaps
+with many equal-length detours (grids, symmetric threat layouts) one breakpoint hides hundreds
+of such paths; sending the maximum flow through the admissible network at once replaces one
+shortest-path search per path by one max-flow per breakpoint (the primal-dual algorithm).
+
+scipy's ``maximum_flow`` (Dinic, compiled) takes int32 capacities, so the capacities are scaled
+to integers and rounded down (the flow stays feasible); the flow that rounding left out is at
+most one unit per arc, and is sent by the next rounds at a finer scale (capacities above that
+bound are capped at it: a maximum flow that small never needs more on one arc) until no unit
+is left, i.e. what remains is below ``eps`` x the number of arcs.
+
+References
+----------
+E. A. Dinic, "Algorithm for solution of a problem of maximum flow in networks with power
+estimation", Soviet Math. Doklady 11 (1970); R. Ahuja, T. Magnanti, J. Orlin, "Network Flows"
+(1993), Sec. 7.3 (capacity scaling) and Sec. 9.8 (primal-dual).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+
+from ._lazy import csgraph, sparse as sp
+
+__all__ = ["max_flow", "unlimited_path"]
+
+#: integer units of the largest capacity (a node pair's sum is capped there too: a flow never
+#: needs more than the bound on its value)
+_UNITS = float(2 ** 30)
+_ROUNDS = 8
+
+
+def max_flow(n: int, tail: np.ndarray, head: np.ndarray, forward: np.ndarray, backward: np.ndarray,
+             source: int, sink: int, eps: float = 0.0) -> tuple[float, np.ndarray]:
+    """Maximum ``source``-``sink`` flow through arcs ``tail[i] -> head[i]`` that can carry
+    ``forward[i]`` more units (``inf`` allowed) and ``backward[i]`` units back (their current
+    flow); what is left unsent is below ``eps`` per arc.
+
+    Returns ``(value, pushed)``: the flow sent and, per arc, the net amount it sent forward
+    (negative: sent back). The network must have no source-sink path of unlimited capacity
+    (:func:`unlimited_path`; the value would be infinite).
+
+    References
+    ----------
+    Dinic (1970) in scipy.sparse.csgraph.maximum_flow; rounds of capacity scaling (Ahuja,
+    Magnanti, Orlin, Sec. 7.3).
+    """
+    m = int(np.size(tail))
+    pushed = np.zeros(m)
+    if m == 0 or source == sink:
+        return 0.0, pushed
+    tail, head = np.asarray(tail, np.int64), np.asarray(head, np.int64)
+    # residual edges: 2i forward along arc i, 2i + 1 backward; grouped by node pair
+    frm = np.empty(2 * m, np.int64)
+    to = np.empty(2 * m, np.int64)
+    frm[0::2], frm[1::2], to[0::2], to[1::2] = tail, head, head, tail
+    res = np.empty(2 * m)
+    res[0::2], res[1::2] = forward, backward
+    key = frm * n + to
+    order = np.argsort(key, kind="stable")
+    skey = key[order]
+    first = np.r_[True, skey[1:] != skey[:-1]]
+    starts = np.flatnonzero(first)
+    grp = np.cumsum(first) - 1
+    rows, cols = skey[starts] // n, skey[starts] % n
+    bound = _cut_bound(n, frm, to, res, source, sink, np.isinf(res))
+    value = 0.0
+    for _ in range(_ROUNDS):
+        if not bound > eps:
+            break
+        scale = _UNITS / bound
+        units = np.floor(np.minimum(res[order], bound) * scale)
+        units[~(res[order] > eps)] = 0.0
+        pair = np.bincount(grp, weights=units, minlength=starts.size)
+        pair = np.minimum(pair, 2.0 ** 30)
+        keep = pair > 0
+        if not keep.any():
+            break
+        cap = sp.csr_array((pair[keep].astype(np.int32), (rows[keep], cols[keep])), shape=(n, n))
+        out = csgraph.maximum_flow(cap, source, sink)
+        if out.flow_value <= 0:
+            break
+        flow = out.flow.tocoo()
+        fkey = flow.row.astype(np.int64) * n + flow.col
+        fpos = np.flatnonzero(flow.data > 0)
+        sent = np.zeros(starts.size)
+        at = np.searchsorted(skey[starts], fkey[fpos])
+        sent[at] = flow.data[fpos]
+        # share each pair's units among its edges in order, each up to its own units
+        cum = np.cumsum(units)
+        before = cum - units - (cum - units)[starts][grp]        # units of the pair's earlier edges
+        take = np.clip(sent[grp] - before, 0.0, units) / scale
+        e = order[take > 0]
+        x = take[take > 0]
+        res[e] -= x
+        res[e ^ 1] += x
+        value += out.flow_value / scale
+        # what rounding left out, at most: the float residual of the cut this scale saturates
+        left = np.floor(np.minimum(res, bound) * scale) >= 1.0
+        bound = _cut_bound(n, frm, to, res, source, sink, left & (res > eps),
+                           fallback=float(np.count_nonzero(units)) / scale)
+    pushed = (res[1::2] - np.asarray(backward, float))
+    return value, pushed
+
+
+def _cut_bound(n: int, frm: np.ndarray, to: np.ndarray, res: np.ndarray, source: int, sink: int,
+               usable: np.ndarray, fallback: float = np.inf) -> float:
+    """An upper bound of the maximum flow: the residual capacity leaving the nodes the source
+    reaches over the ``usable`` edges (unlimited ones at first; later those a round left whole
+    units on), or ``fallback`` if that set holds the sink."""
+    reach = np.zeros(n, dtype=bool)
+    reach[source] = True
+    if usable.any():
+        g = sp.csr_array((np.ones(int(usable.sum())), (frm[usable], to[usable])), shape=(n, n))
+        reach[csgraph.breadth_first_order(g, source, return_predecessors=False)] = True
+    if reach[sink]:
+        return fallback
+    leave = reach[frm] & ~reach[to]
+    return float(res[leave].sum())
+
+
+def unlimited_path(n: int, tail: np.ndarray, head: np.ndarray, forward: np.ndarray,
+                   source: int, sink: int) -> list[int] | None:
+    """Arcs (indices, source to sink) of a path whose every arc has unlimited ``forward``
+    capacity, or None: the case where the maximum flow is infinite (BFS)."""
+    free = np.flatnonzero(np.isinf(forward))
+    if free.size == 0:
+        return None
+    order = free[np.argsort(tail[free], kind="stable")]
+    start = np.searchsorted(tail[order], np.arange(n + 1)).tolist()
+    arcs, hd = order.tolist(), head.tolist()
+    via = [-1] * n
+    seen = [False] * n
+    seen[source] = True
+    queue = deque([source])
+    while queue:
+        x = queue.popleft()
+        if x == sink:
+            out, y = [], sink
+            while y != source:
+                out.append(via[y])
+                y = int(tail[via[y]])
+            return out[::-1]
+        for k in range(start[x], start[x + 1]):
+            i = arcs[k]
+            y = hd[i]
+            if not seen[y]:
+                seen[y], via[y] = True, i
+                queue.append(y)
+    return None
