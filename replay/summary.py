@@ -1,33 +1,25 @@
 """Reading a rerun recording back: what is in it (``secure-route replay FILE.rrd --summary``).
 
-Uses rerun's own reader (``rerun.chunk.RrdReader``, rerun 0.41): the first recording store of
-the file is streamed chunk by chunk; nothing is decoded by hand. A file that is not a rerun
-recording, is cut short or is corrupt raises :class:`~replay.errors.ReplayError` with one line
-naming the file, never a traceback. That reader can abort the process on damaged bytes (a
-native panic), so every file is first read in a child process (:mod:`replay.rrd_guard`), which
-also validates each chunk's arrays and, with a footer, that every chunk it lists is there;
-:func:`summarize_rrd` returns the child's summary, the other readers open only such files.
-
-A file written by a recorder that was closed properly ends with a footer (manifest). With
-``strict=True`` (default) a file without one counts as truncated; ``strict=False`` reads the
-chunks that are there (e.g. a recording still being written with ``write_footer=False``).
+:func:`summarize_rrd` (entities, rows, columns, time ranges; read in a child process first),
+:func:`format_summary`, and one entity's column or scalars (:func:`read_column`,
+:func:`read_scalars`). How a file is opened and its chunks streamed, the guard against a native
+crash of rerun's reader, and what ``strict`` means: :mod:`replay.rrd_reader` (whose
+:func:`~replay.rrd_reader.iter_chunks` is re-exported here).
 """
 
 from __future__ import annotations
 
 import os
-import warnings
-from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
 
 from .errors import ReplayError
+from .rrd_reader import (_ROW_ID, _as_number, _footer_chunks, _guard, _norm, _one_line, _open, _stream,
+                         _timeline_kind, iter_chunks)
 
 __all__ = ["EntitySummary", "TimeRange", "RrdSummary", "summarize_rrd", "format_summary",
            "read_scalars", "read_column", "iter_chunks", "summarize_here"]
-
-_ROW_ID = "rerun.controls.RowId"
 
 
 @dataclass(frozen=True)
@@ -87,132 +79,6 @@ class RrdSummary:
         return tuple(e.path for e in self.entities)
 
 
-def _norm(path: str) -> str:
-    return "/" + str(path).strip("/")
-
-
-def _one_line(exc: BaseException) -> str:
-    text = " ".join(str(exc).split()) or type(exc).__name__
-    return text[:300]
-
-
-def _reason(path: str, exc: BaseException) -> str:
-    text = _one_line(exc)
-    for prefix in (f"Failed to read RRD file at {path}: ", f"Failed to read RRD file at {path}:"):
-        text = text.replace(prefix, "")
-    return text
-
-
-def _precheck(path: str | os.PathLike) -> str:
-    """The path, if it names a readable file that starts like a rerun recording."""
-    p = os.fspath(path)
-    if not os.path.exists(p):
-        raise ReplayError(f"{p}: no such file")
-    if os.path.isdir(p):
-        raise ReplayError(f"{p}: is a directory, not a rerun recording")
-    try:
-        with open(p, "rb") as fh:
-            magic = fh.read(4)
-    except OSError as exc:
-        raise ReplayError(f"{p}: cannot read: {exc.strerror}") from None
-    if not magic:
-        raise ReplayError(f"{p}: empty file, not a rerun recording")
-    if not magic.startswith(b"RRF"):
-        raise ReplayError(f"{p}: not a rerun recording (no RRF header; starts with {magic!r})")
-    return p
-
-
-def _guard(path: str | os.PathLike, strict: bool):
-    """The summary read by the child process (:mod:`replay.rrd_guard`); ReplayError if the file
-    is unreadable there (corrupt, or the reader crashed or hung)."""
-    from .rrd_guard import guarded_summary
-
-    return guarded_summary(_precheck(path), strict)
-
-
-def _open(path: str | os.PathLike, strict: bool):
-    """RrdReader of the first recording store + facts; ReplayError for anything unreadable."""
-    from rerun.chunk import RrdReader
-
-    p = _precheck(path)
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")          # "no footer" warning: handled below
-            reader = RrdReader(p)
-            recordings = reader.recordings()
-            blueprints = reader.blueprints()
-    except Exception as exc:
-        raise ReplayError(f"{p}: truncated or corrupt rerun recording "
-                          f"({_reason(p, exc)})") from None
-    if not recordings:
-        raise ReplayError(f"{p}: contains no rerun recording (truncated or empty)")
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            reader.store(store=recordings[0])        # manifest only: needs the footer
-        complete = True
-    except Exception:
-        complete = False
-    if strict and not complete:
-        raise ReplayError(f"{p}: truncated rerun recording (no end-of-file footer: cut short or "
-                          "still being written; strict=False reads the chunks that are there)")
-    return p, reader, recordings, blueprints, complete
-
-
-def _footer_chunks(reader, store) -> int | None:
-    """Chunks the footer (manifest) lists for ``store``, None without a readable footer."""
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            return len(reader.store(store=store).summary().splitlines())
-    except Exception:
-        return None
-
-
-def iter_chunks(path: str | os.PathLike, *, strict: bool = True) -> Iterator:
-    """Chunks (``rerun.chunk.Chunk``) of the first recording in ``path``.
-
-    Raises
-    ------
-    ReplayError
-        The file is missing, not a rerun recording, truncated or corrupt (read in a child
-        process first: :mod:`replay.rrd_guard`).
-    """
-    _guard(path, strict)
-    p, reader, recordings, _bp, _complete = _open(path, strict)
-    yield from _stream(p, reader, recordings)
-
-
-def _stream(p: str, reader, recordings) -> Iterator:
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            for chunk in reader.stream(store=recordings[0]):
-                yield chunk
-    except ReplayError:
-        raise
-    except Exception as exc:
-        raise ReplayError(f"{p}: truncated or corrupt rerun recording "
-                          f"({_reason(p, exc)})") from None
-
-
-def _timeline_kind(arrow_type) -> str:
-    import pyarrow as pa
-
-    if pa.types.is_timestamp(arrow_type):
-        return "timestamp"
-    if pa.types.is_duration(arrow_type):
-        return "duration"
-    return "sequence"
-
-
-def _as_number(values: np.ndarray, kind: str) -> np.ndarray:
-    """Timeline values as float: sequence as is, durations/timestamps in seconds."""
-    if kind == "sequence":
-        return values.astype(np.int64).astype(float)
-    return values.astype("int64").astype(float) / 1e9
-
-
 def summarize_rrd(path: str | os.PathLike, *, strict: bool = True) -> RrdSummary:
     """Entities (rows, component columns), time range per timeline of a rerun recording.
 
@@ -222,7 +88,7 @@ def summarize_rrd(path: str | os.PathLike, *, strict: bool = True) -> RrdSummary
     Parameters
     ----------
     path : ``.rrd`` file.
-    strict : a file without footer counts as truncated (see the module docstring).
+    strict : a file without footer counts as truncated (see :mod:`replay.rrd_reader`).
 
     Returns
     -------

@@ -45,12 +45,12 @@ In ``[job.sweep]`` any of them may be a list; ``stages`` and ``generate`` may be
 
 Every problem is a :class:`~planner.errors.BatchError` of one line naming the file, the job and
 the key. A roadmap that cannot be read is not a batch-file error: that job fails when it runs
-(:mod:`mission.batch.runner`) and the others go on.
+(:mod:`mission.batch.runner`) and the others go on. The rules of one table's expansion (defaults,
+sweep points, repeats): :mod:`mission.batch.expand`.
 """
 
 from __future__ import annotations
 
-import copy
 import hashlib
 import itertools
 import json
@@ -58,24 +58,18 @@ import math
 import os
 import tomllib
 from dataclasses import dataclass, field, replace
-from pathlib import Path
 from typing import Any, Iterable
 
 from planner.errors import BatchError
-from planner.roadmap_schema import describe
 
-from mission.batch.schema import (ACTIONS, DEFAULT_RUNS, GENERATE_KINDS, JOB_KEYS, MAX_JOBS,
-                                  NOT_IN_DEFAULTS,
-                           ONLY_FOR, TOP_KEYS, assign, check_job, check_keys, check_value,
-                           show, sweep_axes)
+from mission.batch.expand import check_document, default_name, merge_defaults, repeats, sweep_point
+from mission.batch.schema import (ACTIONS, DEFAULT_RUNS, GENERATE_KINDS, JOB_KEYS, MAX_JOBS, check_keys,
+                                  check_value, sweep_axes)
 
 __all__ = ["Job", "load_batch", "parse_batch", "jobs_from", "run_batch", "job_key", "ACTIONS",
            "GENERATE_KINDS", "JOB_KEYS", "DEFAULT_RUNS"]
 
 _KEY_VERSION = 1
-#: a job's own key (or swept key) drops the defaults' keys that would conflict with it
-_CONFLICTS = (({"roadmap"}, {"generate"}), ({"generate"}, {"roadmap"}),
-              ({"stage_cost"}, {"r1", "r2", "s11"}), ({"r1", "r2", "s11"}, {"stage_cost"}))
 
 
 @dataclass(frozen=True)
@@ -179,7 +173,7 @@ def parse_batch(data: dict, *, path: str | os.PathLike | None = None,
     src = os.fspath(path) if path is not None else None
     base_dir = os.path.abspath(os.fspath(base_dir) if base_dir is not None else (
         os.path.dirname(src) or "." if src else "."))
-    defaults, tables = _check_document(data, src, connect)
+    defaults, tables = check_document(data, src, connect)
     jobs: list[Job] = []
     for number, table in enumerate(tables, 1):
         name = table.get("name")
@@ -193,116 +187,27 @@ def parse_batch(data: dict, *, path: str | os.PathLike | None = None,
             if k != "sweep":
                 check_value(k, v, err)
         sweep_axes(table.get("sweep"), err)  # its values checked before they are copied
-        merged = _merge_defaults(defaults, table)
+        merged = merge_defaults(defaults, table)
         axes = sweep_axes(merged.pop("sweep", None), err)
         repeat = merged.pop("repeat", 1)
         merged.pop("name", None)
         merged.setdefault("action", "plan")
         merged.setdefault("seed", 0)
         if name is None:
-            name = _default_name(merged, axes)
+            name = default_name(merged, axes)
         size = math.prod(len(a[2]) for a in axes) * repeat
         if len(jobs) + size > MAX_JOBS:
             raise err(f"expands to {len(jobs) + size} jobs (sweep points x repeat, with the "
                       f"tables before it); at most {MAX_JOBS}", "repeat" if not axes else "sweep")
         for combo in itertools.product(*[a[2] for a in axes]):
-            action, params, sweep = _sweep_point(merged, axes, combo, connect, err)
-            for p, full in _repeats(name, params, sweep, repeat):
+            action, params, sweep = sweep_point(merged, axes, combo, connect, err)
+            for p, full in repeats(name, params, sweep, repeat):
                 job = Job(index=len(jobs), name=full, base=name, action=action, params=p,
                           sweep=dict(sweep), number=number, source=src, base_dir=base_dir)
                 key = job_key(action, p, job.roadmap_path())
                 jobs.append(replace(job, key=key))
     return tuple(jobs)
 
-
-def _check_document(data: Any, src: str | None, connect: Any) -> tuple[dict, list]:
-    """Check the batch's top level and its ``[defaults]``; return the defaults and job tables."""
-
-    def top_err(msg, key=None):
-        return BatchError(msg, path=src, key=key)
-
-    if type(data) is not dict:
-        raise top_err(f"must be a table, got {describe(data)}")
-    check_keys(data, TOP_KEYS, top_err)
-    defaults = data.get("defaults", {})
-    if type(defaults) is not dict:
-        raise top_err(f"must be a table, got {describe(defaults)}", "defaults")
-
-    def d_err(msg, key=None):
-        return BatchError(msg, path=src, job="defaults", key=key)
-
-    check_keys(defaults, [k for k in JOB_KEYS if k not in NOT_IN_DEFAULTS], d_err)
-    for k, v in defaults.items():
-        check_value(k, v, d_err)
-    tables = data.get("job")
-    if tables is None:
-        raise top_err("no [[job]] tables", "job")
-    if type(tables) is not list or not tables or any(type(t) is not dict for t in tables):
-        raise top_err("must be [[job]] tables", "job")
-    if connect is not None and type(connect) is not str:
-        raise top_err(f"connect must be a URL string, got {describe(connect)}")
-    return defaults, tables
-
-
-def _merge_defaults(defaults: dict, table: dict) -> dict:
-    """A job table over (a copy of) the defaults, dropping defaults that conflict with it."""
-    sw = table.get("sweep")
-    own = set(table) | (set(sw) if type(sw) is dict else set())
-    base = copy.deepcopy(defaults)
-    for mine, theirs in _CONFLICTS:
-        if own & mine:
-            for k in theirs - own:
-                base.pop(k, None)
-    merged = {**base, **copy.deepcopy(table)}
-    if type(base.get("generate")) is dict and type(table.get("generate")) is dict:
-        merged["generate"] = {**base["generate"], **table["generate"]}
-    return merged
-
-
-def _default_name(merged: dict, axes: list) -> str:
-    """The name of an unnamed job: ``<roadmap stem or generator kind>-<action>``."""
-    swept = {a[0]: a[2][0] for a in axes}
-    g = merged.get("generate") or {}
-    stem = (Path(merged["roadmap"]).stem if "roadmap" in merged
-            else g.get("kind", swept.get("generate.kind", "job")))
-    return f"{stem}-{merged.get('action', swept.get('action', 'plan'))}"
-
-
-def _sweep_point(merged: dict, axes: list, combo: tuple, connect: str | None,
-                 err) -> tuple[str, dict, dict]:
-    """One point of a job's sweep: its checked action, params and ``{dotted key: value}``."""
-    params = copy.deepcopy(merged)
-    for (dotted, path_, _), value in zip(axes, combo):
-        assign(params, path_, value, err, dotted)
-    check_job(params, err)
-    action = params.pop("action")
-    for k, only in ONLY_FOR.items():
-        if action not in only:
-            params.pop(k, None)
-    if action == "fly" and connect is not None:
-        params["connect"] = connect
-    for k in ("costs", "stage_cost_from"):   # like the CLI's -o / --stage-cost-from: from cwd
-        if k in params:
-            params[k] = os.path.abspath(params[k])
-    if action == "simulate":
-        params.setdefault("runs", DEFAULT_RUNS)
-    sweep = {a[0]: v for a, v in zip(axes, combo)}
-    return action, params, sweep
-
-
-def _repeats(name: str, params: dict, sweep: dict, repeat: int):
-    """Yield ``(params, full name)`` for each repeat of a sweep point (seeds seed, seed+1, ...)."""
-    explicit_gen_seed = "generate" in params and "seed" in params["generate"]
-    for i in range(repeat):
-        p = copy.deepcopy(params)
-        p["seed"] = params["seed"] + i
-        if "generate" in p:
-            p["generate"]["seed"] = (params["generate"]["seed"] + i if explicit_gen_seed
-                                     else p["seed"])
-        shown = [f"{k}={show(v)}" for k, v in sweep.items()]
-        if repeat > 1:
-            shown.append(f"seed={p['seed']}")
-        yield p, (f"{name}[{','.join(shown)}]" if shown else name)
 
 def load_batch(path: str | os.PathLike, *, connect: str | None = None) -> tuple[Job, ...]:
     """Read a batch file (TOML) and expand it into jobs.

@@ -4,8 +4,9 @@ be read and tested alone: :meth:`~Sortie.plan` (solve, draw the path, the unifor
 (streams, output report, physical attack probe) -> :meth:`~Sortie.upload` ->
 :meth:`~Sortie.start` (arm, take off, start the mission) -> :meth:`~Sortie.schedule` (the live
 countermeasure scheduler) -> :meth:`~Sortie.close` (GPS glitch off, parameters and stream rates
-restored, links closed) -> :meth:`~Sortie.result` (the :class:`~mission.flight.records.FlightResult`).
-:meth:`Sortie.run` chains them, with the Ctrl-C and error paths.
+restored, links closed) -> :meth:`~Sortie.result` (the :class:`~mission.flight.records.FlightResult`,
+assembled by :mod:`mission.flight.sortie_result`). :meth:`Sortie.run` chains them, with the Ctrl-C
+and error paths.
 """
 
 from __future__ import annotations
@@ -24,8 +25,9 @@ from mission.flight.options import FlightOptions
 from mission.link.items import AUTOPILOT_ARDUPILOT, AUTOPILOT_PX4, build_mission, default_actuator, parse_actuator
 from mission.flight.session import open_vehicle_link, prepare_telemetry, reconnector, shutdown, switch_off_once
 from mission.flight.physical_attack import PHYSICAL_ATTACKS, GpsGlitch, parse_offset
-from mission.flight.stage_plan import (DEFEND_POLICIES, bake_decisions, draw_uniforms,
-                                       expected_field_cost)
+from mission.flight.stage_plan import DEFEND_POLICIES, bake_decisions, draw_uniforms
+from mission.flight.sortie_result import (FlightInterrupted, actuator_spec, flight_interrupted,
+                                          sortie_result)
 from mission.flight.countermeasures import make_countermeasure
 
 __all__ = ["Sortie", "FlightInterrupted", "DEFAULT_SPEEDUP", "actuator_spec"]
@@ -33,22 +35,6 @@ __all__ = ["Sortie", "FlightInterrupted", "DEFAULT_SPEEDUP", "actuator_spec"]
 #: Speed-up of the embedded vehicle when none is given: the paper's network flies in ~10 s.
 DEFAULT_SPEEDUP = 10.0
 _PERSONALITY_ID = {"ardupilot": AUTOPILOT_ARDUPILOT, "px4": AUTOPILOT_PX4}
-
-
-class FlightInterrupted(KeyboardInterrupt):
-    """Ctrl-C during :func:`fly`: ``result`` is the record so far, ``message`` one line."""
-
-    def __init__(self, message: str, result: FlightResult | None = None):
-        super().__init__(message)
-        self.message = message
-        self.result = result
-
-
-def actuator_spec(a: Any) -> str:
-    """The ``--actuator`` text of ``a`` (inverse of :func:`parse_actuator`)."""
-    if a.kind == "servo":
-        return f"servo:{a.index}:{a.on:g}:{a.off:g}"
-    return f"{a.kind}:{a.index}"
 
 
 def _merged(plugin: dict, user: dict) -> dict:
@@ -383,45 +369,9 @@ class Sortie:
         elif self.link is not None and self.mission is not None:
             ack = switch_off_once(self.link, self.mission.actuator)
         self.close()
-        result = self.result(interrupted=True)
-        flown = sum(1 for s in result.stages if not s.missed)
-        total = sum(int(self.roadmap.stages[e]) for e in self.sample.edges)
-        left = "embedded vehicle stopped" if self.vehicle is not None else "vehicle left flying"
-        return FlightInterrupted(f"interrupted: countermeasure off ({ack}), {flown} of {total} "
-                                 f"stages flown, {left}", result)
+        return flight_interrupted(self, ack)
 
     def result(self, interrupted: bool = False) -> FlightResult:
-        """The :class:`FlightResult` of the sortie so far."""
-        o, sched, roadmap, sample = self.o, self.sched, self.roadmap, self.sample
-        out = sched.outcome() if sched is not None else None
-        stages = out.stages if out is not None else ()
-        edge_costs = [0.0] * len(sample.edges)
-        for s in stages:
-            edge_costs[s.path_index] += float(s.cost)
-        marg = self.model.marginals(roadmap.n_edges)
-        positions = np.asarray(out.positions if out is not None else [], dtype=float).reshape(-1, 4)
-        fa, v, link, m, g = self.fa, self.vehicle, self.link, self.mission, self.glitch
-        return FlightResult(
-            roadmap=roadmap.name, path=tuple(sample.nodes), edges=tuple(sample.edges),
-            stages=stages, cost=float(sum(edge_costs)), edge_costs=tuple(edge_costs),
-            expected_cost=float(self.route.value),
-            expected_field_cost=expected_field_cost(self.route, sample.edges, marg, self.model.policy),
-            detections=int(out.detections) if out is not None else 0,
-            seconds=time.monotonic() - self.t0, missed=out.missed if out is not None else (),
-            link_losses=out.link_losses if out is not None else (),
-            events=out.events if out is not None else tuple(self.pre_events), positions=positions,
-            completed=bool(out.completed) if out is not None else False, interrupted=interrupted,
-            seed=self.seed, attacker_seed=(None if o.attack.attacker_seed is None
-                                           else int(o.attack.attacker_seed)),
-            attacker=self.model.name if fa is not None else "external (the vehicle's own)",
-            attack_set=fa.attack_set_nodes() if fa is not None else None, baked=bool(o.bake),
-            end=o.end, autopilot=link.autopilot_name if link is not None else "",
-            actuator=actuator_spec(m.actuator) if m is not None else "", connect=o.link.connect,
-            backend=o.link.backend, upload=self.upload_info,
-            message=(out.message if out is not None else "") if not interrupted else "interrupted",
-            route=self.route, sample=sample, mission=m,
-            vehicle_log=v.logs() if v is not None else None,
-            physical_attack="gps-glitch" if g is not None else None,
-            physical_changes=tuple(g.changes) if g is not None else (),
-            countermeasure=self.cm.name, countermeasure_changes=tuple(self.cm.changes),
-            truth=np.asarray(self.cm.truth, dtype=float).reshape(-1, 3))
+        """The :class:`FlightResult` of the sortie so far
+        (:func:`mission.flight.sortie_result.sortie_result`)."""
+        return sortie_result(self, interrupted)

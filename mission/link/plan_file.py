@@ -21,8 +21,7 @@ Decisions follow QGroundControl's source (mavlink/qgroundcontrol, ``src/MissionM
   (``SimpleMissionItem::_terrainAltChanged``). There is no terrain data here: the AMSL value in the
   file is flown and a :class:`PlanWarning` says so; with no AMSL value at all the item is refused
   (QGroundControl will not save it either: ``readyForSaveState`` ``NotReadyForSaveTerrain``).
-- :func:`fence_items` / :func:`rally_items`: ``GeoFenceManager::sendToVehicle`` /
-  ``RallyPointManager::sendToVehicle``.
+- :func:`fence_items` / :func:`rally_items`: :mod:`mission.link.fence_items` (re-exported here).
 """
 
 from __future__ import annotations
@@ -37,23 +36,22 @@ from planner.errors import MissionError
 
 from mission.link.files import (_GLOBAL, _TO_FLOAT_FRAME, FenceCircle, FencePolygon, GeoFence, RallyPoint, deg, fence_json,
                     json_float, json_num, make_item, mission_parts, rally_json, read_fence, read_rally, show)
-from mission.link.items import FRAME_GLOBAL, FRAME_GLOBAL_INT, NAV_WAYPOINT, Mission, MissionItem, is_nav_command
+from mission.link.fence_items import (FENCE_CIRCLE_EXCLUSION, FENCE_CIRCLE_INCLUSION, FENCE_POLYGON_EXCLUSION,
+                    FENCE_POLYGON_INCLUSION, FENCE_RETURN_POINT, MISSION_TYPE_FENCE, MISSION_TYPE_RALLY, RALLY_POINT,
+                    fence_items, rally_items)  # re-exported: the geofence and rally points as MAVLink items
+from mission.link.items import FRAME_GLOBAL_INT, NAV_WAYPOINT, Mission, MissionItem, is_nav_command
 
 __all__ = [
     "ItemAltitude", "PlanFile", "PlanWarning", "load_plan", "read_plan", "read_plan_home", "write_plan",
     "fence_items", "rally_items", "FencePolygon", "FenceCircle", "GeoFence", "RallyPoint",
     "ALT_MIXED", "ALT_RELATIVE", "ALT_ABSOLUTE", "ALT_CALC_ABOVE_TERRAIN", "ALT_TERRAIN_FRAME", "ALT_NONE",
-    "MISSION_TYPE_FENCE", "MISSION_TYPE_RALLY",
+    "MISSION_TYPE_FENCE", "MISSION_TYPE_RALLY", "FENCE_RETURN_POINT", "FENCE_POLYGON_INCLUSION",
+    "FENCE_POLYGON_EXCLUSION", "FENCE_CIRCLE_INCLUSION", "FENCE_CIRCLE_EXCLUSION", "RALLY_POINT",
 ]
 
 # QGroundControlQmlGlobal::AltMode
 ALT_MIXED, ALT_RELATIVE, ALT_ABSOLUTE, ALT_CALC_ABOVE_TERRAIN, ALT_TERRAIN_FRAME, ALT_NONE = range(6)
 _MODE_OF_FRAME = {3: ALT_RELATIVE, 0: ALT_ABSOLUTE, 10: ALT_TERRAIN_FRAME}
-# MAV_CMD_NAV_FENCE_* / MAV_CMD_NAV_RALLY_POINT / MAV_MISSION_TYPE (common.xml)
-FENCE_RETURN_POINT, FENCE_POLYGON_INCLUSION, FENCE_POLYGON_EXCLUSION = 5000, 5001, 5002
-FENCE_CIRCLE_INCLUSION, FENCE_CIRCLE_EXCLUSION, RALLY_POINT = 5003, 5004, 5100
-MISSION_TYPE_FENCE, MISSION_TYPE_RALLY = 1, 2
-_FRAME_RELATIVE_ALT = 3
 
 
 class PlanWarning(UserWarning):
@@ -379,41 +377,3 @@ def write_plan(mission: PlanFile | Mission | Sequence[MissionItem], path: str | 
             f.write("\n")
     except (OSError, ValueError) as exc:
         raise MissionError(f"{path}: cannot write: {getattr(exc, 'strerror', None) or exc}") from None
-
-
-# ---- MAVLink items -------------------------------------------------------------------------------
-def _fence_item(seq: int, command: int, frame: int, p1: float, lat: float, lon: float, z: float,
-                mission_type: int) -> MissionItem:
-    return MissionItem(seq, frame, command, 0, 0, float(p1), 0.0, 0.0, 0.0, int(round(lat * 1e7)),
-                       int(round(lon * 1e7)), float(z), mission_type)
-
-
-def fence_items(geofence: GeoFence) -> list[MissionItem]:
-    """The geofence as ``MISSION_ITEM_INT``s of mission_type FENCE (1), as QGroundControl uploads it.
-
-    Per polygon vertex ``MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION`` (5001) / ``_EXCLUSION`` (5002)
-    with param1 = vertex count; per circle ``MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION`` (5003) /
-    ``_EXCLUSION`` (5004) with param1 = radius (m); all ``MAV_FRAME_GLOBAL``; then the breach return
-    point ``MAV_CMD_NAV_FENCE_RETURN_POINT`` (5000, ``MAV_FRAME_GLOBAL_RELATIVE_ALT``). ``autocontinue``
-    and ``current`` are 0, seq from 0 (QGroundControl ``GeoFenceManager::sendToVehicle``).
-    """
-    out: list[MissionItem] = []
-    for poly in geofence.polygons:
-        cmd = FENCE_POLYGON_INCLUSION if poly.inclusion else FENCE_POLYGON_EXCLUSION
-        for lat, lon in poly.vertices:
-            out.append(_fence_item(len(out), cmd, FRAME_GLOBAL, len(poly.vertices), lat, lon, 0.0, MISSION_TYPE_FENCE))
-    for c in geofence.circles:
-        cmd = FENCE_CIRCLE_INCLUSION if c.inclusion else FENCE_CIRCLE_EXCLUSION
-        out.append(_fence_item(len(out), cmd, FRAME_GLOBAL, c.radius, *c.center, 0.0, MISSION_TYPE_FENCE))
-    if geofence.breach_return is not None:
-        lat, lon, alt = geofence.breach_return
-        out.append(_fence_item(len(out), FENCE_RETURN_POINT, _FRAME_RELATIVE_ALT, 0.0, lat, lon, alt,
-                               MISSION_TYPE_FENCE))
-    return out
-
-
-def rally_items(points: Sequence[RallyPoint]) -> list[MissionItem]:
-    """Rally points as ``MAV_CMD_NAV_RALLY_POINT`` (5100) items of mission_type RALLY (2),
-    ``MAV_FRAME_GLOBAL_RELATIVE_ALT``, as QGroundControl's ``RallyPointManager::sendToVehicle``."""
-    return [_fence_item(i, RALLY_POINT, _FRAME_RELATIVE_ALT, 0.0, r.lat, r.lon, r.alt, MISSION_TYPE_RALLY)
-            for i, r in enumerate(points)]

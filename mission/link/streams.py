@@ -8,7 +8,8 @@ ask for every message the scheduler reads, at the rate it needs, and check that 
 - ``MAV_CMD_SET_MESSAGE_INTERVAL`` (511) per message (param1 = id, param2 = interval in µs),
   waiting for its COMMAND_ACK (re-sent with ``confirmation`` + 1 on a timeout);
 - where that is refused (UNSUPPORTED / DENIED / FAILED / no ACK), the older ``REQUEST_DATA_STREAM``
-  of the ArduPilot stream group holding the message (:data:`DATA_STREAM_OF`);
+  of the ArduPilot stream group holding the message (:data:`DATA_STREAM_OF`, from
+  :mod:`mission.link.stream_groups`);
 - then the messages must *arrive*: a required one that does not within ``arrival_timeout`` s is a
   one-line :class:`~planner.errors.LinkError` naming it (not a later "disarmed before the end").
 
@@ -34,6 +35,8 @@ from typing import Any, Iterable
 
 from planner.errors import LinkError
 
+from mission.link.stream_groups import ARDUPILOT_GROUPS, EXTENDED_STATUS, RC_CHANNELS, message_groups
+
 __all__ = ["StreamSpec", "StreamState", "StreamReport", "request_streams", "flight_streams",
            "output_report_ids", "DATA_STREAM_OF", "MSG_NAMES"]
 
@@ -43,12 +46,15 @@ MSG_NAMES = {1: "SYS_STATUS", 24: "GPS_RAW_INT", 33: "GLOBAL_POSITION_INT", 36: 
              164: "SIMSTATE", 245: "EXTENDED_SYS_STATE", 375: "ACTUATOR_OUTPUT_STATUS",
              376: "RELAY_STATUS"}
 
-#: ArduPilot's REQUEST_DATA_STREAM group of each message (MAV_DATA_STREAM): EXTENDED_STATUS (2)
-#: carries SYS_STATUS, MISSION_CURRENT, GPS_RAW_INT, GPS2_RAW; POSITION (6) GLOBAL_POSITION_INT;
-#: RC_CHANNELS (3) SERVO_OUTPUT_RAW; EXTRA3 (12) EKF_STATUS_REPORT and, on firmware that has it,
-#: RELAY_STATUS (asked in both EXTENDED_STATUS and EXTRA3 to be sure).
-DATA_STREAM_OF = {1: (2,), 24: (2,), 42: (2,), 124: (2,), 33: (6,), 36: (3,), 193: (12,),
-                  376: (2, 12), 375: (3,)}
+#: What a ground station asks for by group besides :data:`~mission.link.stream_groups.ARDUPILOT_GROUPS`:
+#: RELAY_STATUS, on firmware that has it, also in EXTENDED_STATUS (asked in both EXTENDED_STATUS and
+#: EXTRA3 to be sure); ACTUATOR_OUTPUT_STATUS (PX4's, not in ArduCopter's groups) with RC_CHANNELS.
+_GCS_ALSO = {EXTENDED_STATUS: (376,), RC_CHANNELS: (375,)}
+#: The REQUEST_DATA_STREAM group(s) (MAV_DATA_STREAM) of each message, the ground station's view:
+#: EXTENDED_STATUS (2) SYS_STATUS, MISSION_CURRENT, GPS_RAW_INT, GPS2_RAW, RELAY_STATUS; POSITION (6)
+#: GLOBAL_POSITION_INT; RC_CHANNELS (3) SERVO_OUTPUT_RAW, ACTUATOR_OUTPUT_STATUS; EXTRA3 (12)
+#: EKF_STATUS_REPORT, RELAY_STATUS.
+DATA_STREAM_OF: dict[int, tuple[int, ...]] = message_groups(ARDUPILOT_GROUPS, _GCS_ALSO)
 _REFUSED = {1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED", 4: "FAILED"}
 
 

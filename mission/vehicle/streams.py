@@ -30,6 +30,7 @@ from __future__ import annotations
 import math
 from typing import Callable
 
+from mission.link.stream_groups import ARDUPILOT_GROUPS, MAV_DATA_STREAM_ALL
 from mission.vehicle.personality import Personality
 
 __all__ = ["StreamScheduler", "default_intervals", "DATA_STREAMS", "MAV_DATA_STREAM_ALL"]
@@ -41,17 +42,18 @@ ACTUATOR_OUTPUT_STATUS, RELAY_STATUS = 375, 376
 GPS2_RAW, SIMSTATE, EKF_STATUS_REPORT, ESTIMATOR_STATUS = 124, 164, 193, 230
 TIMESYNC_SIM_PERIOD = 10.0  # s of simulated time between ArduPilot's TIMESYNC requests
 
-MAV_DATA_STREAM_ALL = 0
-#: ArduCopter's REQUEST_DATA_STREAM groups (MAV_DATA_STREAM id -> the messages of the group
-#: this vehicle can send): EXTENDED_STATUS (2) SYS_STATUS, MISSION_CURRENT, GPS_RAW_INT;
+#: Messages this vehicle simulates but turns on only when asked for by id, although ArduPilot's
+#: groups hold them (documented choice: its REQUEST_DATA_STREAM answer is kept as it was): GPS2_RAW
+#: (EXTENDED_STATUS) and EKF_STATUS_REPORT (EXTRA3); likewise SIMSTATE (EXTRA1, not in the table).
+_BY_ID_ONLY = frozenset({GPS2_RAW, EKF_STATUS_REPORT})
+#: ArduCopter's REQUEST_DATA_STREAM groups as this vehicle answers them (MAV_DATA_STREAM id -> the
+#: messages it turns on), :data:`~mission.link.stream_groups.ARDUPILOT_GROUPS` less
+#: :data:`_BY_ID_ONLY`: EXTENDED_STATUS (2) SYS_STATUS, MISSION_CURRENT, GPS_RAW_INT;
 #: RC_CHANNELS (3) SERVO_OUTPUT_RAW; POSITION (6) GLOBAL_POSITION_INT; EXTRA3 (12)
 #: RELAY_STATUS (4.5 and later). RAW_SENSORS (1), RAW_CONTROLLER (4), EXTRA1 (10) and EXTRA2
-#: (11) hold only messages this vehicle does not simulate (ATTITUDE, VFR_HUD, ...).
-#: EXTENDED_SYS_STATE is in no group here (documented choice): ask for it by id.
+#: (11): nothing (ATTITUDE, VFR_HUD, ... are not simulated). EXTENDED_SYS_STATE is in no group.
 DATA_STREAMS: dict[int, tuple[int, ...]] = {
-    1: (), 2: (SYS_STATUS, MISSION_CURRENT, GPS_RAW_INT), 3: (SERVO_OUTPUT_RAW,), 4: (),
-    6: (GLOBAL_POSITION_INT,), 10: (), 11: (), 12: (RELAY_STATUS,),
-}
+    group: tuple(m for m in msgs if m not in _BY_ID_ONLY) for group, msgs in ARDUPILOT_GROUPS.items()}
 
 
 def default_intervals(personality: Personality, *, streams: bool | None = None,
