@@ -19,7 +19,7 @@ MEASURED_PATHS = {"detection_latency": "flight/detection_latency_s",
 _LEVELS = {"ATTACK": "ERROR", "DETECTED": "WARN", "INCOMPLETE": "ERROR", "TIMEOUT": "ERROR",
            "INTERRUPTED": "ERROR", "MISSED": "WARN", "LINK_LOST": "WARN", "COMMAND_FAILED": "WARN",
            "RECONNECT_FAILED": "WARN", "OBSERVER_ERROR": "WARN", "DISARMED": "WARN",
-           "REACHED": "DEBUG"}
+           "FENCE_BREACH": "WARN", "REACHED": "DEBUG"}
 
 
 def event_level(kind: str) -> str:

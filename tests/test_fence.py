@@ -244,3 +244,56 @@ def test_no_fence_skips_the_fence(tmp_path, capsys):
     assert main(["fly", str(path), "--seed", "1", "--speedup", "60", "--json", "--no-fence"]) == 0
     flown = json.loads(capsys.readouterr().out)
     assert flown["completed"] and not any(e["kind"].startswith("FENCE") for e in flown["events"])
+
+
+# ------------------------------------------------------------------ ArduPilot's ceiling and home circle
+def test_fence_names_follow_ardupilot():
+    from mission.vehicle.fence import ALT_MAX, CIRCLE, POLYGON, fence_names
+
+    assert fence_names(POLYGON) == "Polygon fence"
+    assert fence_names(ALT_MAX | CIRCLE) == "Max Alt and Circle fences"
+    assert fence_names(ALT_MAX | CIRCLE | POLYGON) == "Max Alt, Circle and Polygon fences"
+
+
+def _fly_with_params(params: dict, timeout: float = 25.0, speedup: float = 60.0):
+    """simple.json (no world) on an embedded ArduCopter whose fence parameters were set by hand."""
+    with Vehicle("udpin:127.0.0.1:0", autopilot="ardupilot", speedup=speedup, home=HOME, **FAST) as v:
+        for name, value in params.items():
+            v.param_server.set(name, value)
+        link = open_link(v.connect_url)
+        try:
+            statuses = []
+            link.subscribe({"FENCE_STATUS"}, callback=statuses.append)
+            plain = planner.load_roadmap(os.path.join(os.path.dirname(__file__), "..", "missions",
+                                                       "simple.json"))
+            r = Sortie(plain, FlightOptions.from_kwargs(seed=1, connect=v.connect_url,
+                                                                  timeout=timeout)).run()
+        finally:
+            link.close()
+        return r, [(e.kind, e.text) for e in v.event_log], statuses, v.fence
+
+
+def test_home_circle_breach_with_fence_enable_and_no_stored_fence():
+    # FENCE_ENABLE 1 enforces FENCE_TYPE's circle around home even without any stored fence
+    r, log, statuses, fence = _fly_with_params({"FENCE_ENABLE": 1, "FENCE_RADIUS": 150})
+    assert [t for k, t in log if k == "FENCE_BREACH"] == ["Circle fence breached"]
+    assert ("MODE", "RTL") in log and not r.completed
+    assert any(s.breach_status == 1 and s.breach_type == 3 for s in statuses)   # BOUNDARY
+    assert fence.breach_count >= 1
+
+
+def test_ceiling_breach_on_the_climb_is_max_alt():
+    # the mission climbs to 50 m: a 30 m ceiling is breached on the way up (MAXALT), then RTL.
+    # x10: the GCS must see the armed HEARTBEAT (1 Hz wall) before the breach ends the flight
+    r, log, statuses, fence = _fly_with_params({"FENCE_ENABLE": 1, "FENCE_ALT_MAX": 30,
+                                                "FENCE_TYPE": 1}, speedup=10.0)
+    assert [t for k, t in log if k == "FENCE_BREACH"][:1] == ["Max Alt fence breached"]
+    assert any(s.breach_status == 1 and s.breach_type == 2 for s in statuses)   # MAXALT
+    assert ("MODE", "RTL") in log and not r.completed
+    assert r.message == "the vehicle disarmed before the end of the mission"     # seen, no timeout
+
+
+def test_ceiling_and_circle_off_without_fence_enable():
+    # Copter's defaults: FENCE_ENABLE 0, so neither the 100 m ceiling nor the 300 m circle acts
+    r, log, statuses, fence = _fly_with_params({"FENCE_RADIUS": 50, "FENCE_ALT_MAX": 10})
+    assert r.completed and not any(k == "FENCE_BREACH" for k, _ in log) and not statuses

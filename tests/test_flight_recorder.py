@@ -289,6 +289,7 @@ def test_trail_keeps_every_move_longer_than_the_step(tmp_path, steps):
 def test_event_levels_and_recorder_errors(tmp_path):
     assert event_level("ATTACK") == "ERROR" and event_level("DETECTED") == "WARN"
     assert event_level("LINK_LOST") == "WARN" and event_level("UPLOADED") == "INFO"
+    assert event_level("FENCE_BREACH") == "WARN" and event_level("FENCE_UPLOADED") == "INFO"
     with pytest.raises(ReplayError, match="nothing to record to"):
         FlightRecorder()
     bad = tmp_path / "nope" / "x.rrd"

@@ -14,12 +14,16 @@ stored at the end, where ArduPilot writes each point as it arrives).
 Enforcement (:class:`FenceGuard`, ticked by the vehicle after each simulation step): the
 stored polygons and circles are projected to ENU metres at home (pymap3d) and tested with
 shapely, on the segment flown since the last tick (a zone crossed between two ticks counts).
-ArduPilot enforces it only with ``FENCE_ENABLE`` = 1 and the polygon bit (4) in ``FENCE_TYPE``
-(default 7; its circle and altitude fences are not modelled): a new breach sends ``FENCE_STATUS``
-at once (``AC_Fence::record_breach``), and when armed and flying the STATUSTEXT ``Polygon fence
-breached`` (NOTICE) and the ``FENCE_ACTION`` (0 report only, 3 LAND, otherwise RTL: Copter's
-default 1 "RTL or land"); arming is refused with ``Arm: Fence requires position`` (no home yet)
-or ``Arm: Vehicle breaching Polygon fence`` (``AC_Fence::pre_arm_check``). PX4 enforces any
+ArduPilot enforces nothing until ``FENCE_ENABLE`` = 1; then every fence type of ``FENCE_TYPE``
+(Copter's default 7) that is present: bit 1 the ceiling ``FENCE_ALT_MAX`` (100 m above home),
+bit 2 the circle ``FENCE_RADIUS`` (300 m) around home, bit 4 the stored polygons and circles
+(``AC_Fence::check``; a breached ceiling or circle re-breaches 20 m further out, its backup
+fence). A new breach sends ``FENCE_STATUS`` at once (``record_breach``: the count goes up per
+fence type; type MAXALT or BOUNDARY), and when armed and flying the STATUSTEXT of
+``print_fence_message`` (NOTICE: ``Polygon fence breached``, ``Max Alt and Circle fences
+breached``, ...) and the ``FENCE_ACTION`` (0 report only, 3 LAND, otherwise RTL: Copter's
+default 1 "RTL or land"); arming is refused with ``Arm: Fence requires position`` (a horizontal
+fence and no home yet) or ``Arm: Vehicle breaching Polygon fence`` (``AC_Fence::pre_arm_check``). PX4 enforces any
 stored fence unless ``GF_ACTION`` = 0 (1 warning, 2 HOLD, the default, 3 RTL, 4 terminate, 5
 LAND): arming and a breach in flight give ``Geofence: approaching or outside geofence``
 (CRITICAL, ``HealthAndArmingChecks/checks/geofenceCheck.cpp``). The checks use the true
@@ -44,13 +48,24 @@ from mission.vehicle.personality import SEV_CRITICAL, SEV_INFO, SEV_NOTICE, SEV_
 if TYPE_CHECKING:
     from mission.vehicle.sim import Vehicle
 
-__all__ = ["GeoStore", "FenceGuard", "FENCE_STATUS", "ARDUPILOT_BREACH", "PX4_BREACH"]
+__all__ = ["GeoStore", "FenceGuard", "FENCE_STATUS", "ARDUPILOT_BREACH", "PX4_BREACH", "fence_names",
+           "ALT_MAX", "CIRCLE", "POLYGON"]
 
 FENCE_STATUS = 162                   # message id (ardupilotmega.xml, also common)
 MAV_MISSION_ACCEPTED, MAV_MISSION_ERROR = 0, 1
-FENCE_BREACH_NONE, FENCE_BREACH_BOUNDARY = 0, 3
+FENCE_BREACH_NONE, FENCE_BREACH_MAXALT, FENCE_BREACH_BOUNDARY = 0, 2, 3
+#: ArduPilot's fence types (FENCE_TYPE bits, AC_Fence.h)
+ALT_MAX, CIRCLE, POLYGON = 1, 2, 4
 ARDUPILOT_BREACH = "Polygon fence breached"
 ARDUPILOT_PREARM = ("Arm: Fence requires position", "Arm: Vehicle breaching Polygon fence")
+_BACKUP = 20.0                       # AC_FENCE_*_BACKUP_DISTANCE (Copter), m
+
+
+def fence_names(bits: int) -> str:
+    """``AC_Fence::get_fence_names``: "Polygon fence", "Max Alt and Circle fences", ..."""
+    names = [n for b, n in ((ALT_MAX, "Max Alt"), (CIRCLE, "Circle"), (POLYGON, "Polygon")) if bits & b]
+    text = names[-1] if len(names) == 1 else ", ".join(names[:-1]) + " and " + names[-1]
+    return text + (" fences" if len(names) > 1 else " fence")
 PX4_BREACH = "Geofence: approaching or outside geofence"
 
 
@@ -177,7 +192,8 @@ class _Zones:
 
 
 class FenceGuard:
-    """Checks the stored fence before arming and in flight (module docstring)."""
+    """Checks the stored fence (and ArduPilot's ceiling and home circle) before arming and in
+    flight (module docstring)."""
 
     def __init__(self, vehicle: Vehicle, store: GeoStore):
         self.v, self.store = vehicle, store
@@ -185,9 +201,14 @@ class FenceGuard:
         self._zones: _Zones | None = None
         self._built = -1
         self._prev: tuple[float, float] | None = None
-        self.breached = False
+        self.breaches = 0                  # fence types breached now (bits)
         self.breach_count = 0
         self.breach_time_ms = 0
+        self._backup = {ALT_MAX: 0.0, CIRCLE: 0.0}
+
+    @property
+    def breached(self) -> bool:
+        return self.breaches != 0
 
     def zones(self) -> _Zones:
         if self._built != self.store.version or self._zones is None:
@@ -198,53 +219,85 @@ class FenceGuard:
     def _param(self, name: str, default: float) -> float:
         return float(self.v.param_server.values.get(name, default))
 
+    def enabled_fences(self) -> int:
+        """The fence types enforced now: ArduPilot ``get_enabled_fences`` (FENCE_ENABLE, then
+        FENCE_TYPE's ceiling and circle, and its polygon bit when a fence is stored); PX4 the
+        stored fence unless GF_ACTION = 0."""
+        stored = not self.zones().empty
+        if not self.ardupilot:
+            return POLYGON if stored and self._param("GF_ACTION", 2) != 0 else 0
+        if self._param("FENCE_ENABLE", 0) != 1:
+            return 0
+        return int(self._param("FENCE_TYPE", 7)) & (ALT_MAX | CIRCLE | (POLYGON if stored else 0))
+
     @property
     def active(self) -> bool:
-        """Enforced now: a stored fence and, on ArduPilot, FENCE_ENABLE with the polygon bit in
-        FENCE_TYPE; on PX4 GF_ACTION != 0."""
-        if self.zones().empty:
-            return False
-        if self.ardupilot:
-            return self._param("FENCE_ENABLE", 0) == 1 and int(self._param("FENCE_TYPE", 7)) & 4 != 0
-        return self._param("GF_ACTION", 2) != 0
+        """Some fence is enforced now."""
+        return self.enabled_fences() != 0
 
-    def _here(self) -> tuple[float, float]:
-        e, n, _ = self.v.autopilot.kin.position
-        return (float(e), float(n))
+    def _here(self) -> tuple[float, float, float]:
+        e, n, u = self.v.autopilot.kin.position
+        return (float(e), float(n), float(u))
+
+    def _outside(self, fences: int, here: tuple, prev: tuple | None) -> dict[int, float]:
+        """Per enforced type breached at ``here`` (the leg from ``prev``): how far out it is
+        measured (altitude, home distance; 0 for the polygon)."""
+        out: dict[int, float] = {}
+        if fences & ALT_MAX and here[2] >= self._param("FENCE_ALT_MAX", 100.0):
+            out[ALT_MAX] = here[2]
+        if fences & CIRCLE and float(np.hypot(here[0], here[1])) >= self._param("FENCE_RADIUS", 300.0):
+            out[CIRCLE] = float(np.hypot(here[0], here[1]))
+        if fences & POLYGON and self.zones().violated(here[:2], None if prev is None else prev[:2]):
+            out[POLYGON] = 0.0
+        return out
 
     def prearm_refusal(self) -> tuple[str, ...]:
         """The arming refusal texts of the fence (empty: it allows arming)."""
-        if not self.active:
+        fences = self.enabled_fences()
+        if not fences:
             return ()
-        if self.ardupilot and not self.v.autopilot.prearm.home_set:
+        if self.ardupilot and fences & (CIRCLE | POLYGON) and not self.v.autopilot.prearm.home_set:
             return (ARDUPILOT_PREARM[0],)
-        if self.zones().violated(self._here()):
-            return (ARDUPILOT_PREARM[1],) if self.ardupilot else (PX4_BREACH,)
+        now = self._outside(fences, self._here(), None)
+        if now:
+            return (f"Arm: Vehicle breaching {fence_names(sum(now))}",) if self.ardupilot else (PX4_BREACH,)
         return ()
 
     def tick(self) -> None:
-        """After a simulation step: a new breach is reported and acted on, a cleared one forgotten."""
+        """After a simulation step: new breaches (a type newly out, or a ceiling or circle past
+        its backup fence) are reported and acted on; cleared ones forgotten."""
         here, prev = self._here(), self._prev
         self._prev = here
-        bad = self.active and self.zones().violated(here, prev)
-        if bad and not self.breached:
-            self.breach_count += 1
-            self.breach_time_ms = int(self.v.autopilot.sim_time * 1000) & 0xFFFFFFFF
-            self.breached = True
-            self._on_breach()
-        elif not bad and self.breached and (not self.active or not self.zones().violated(here)):
-            self.breached = False
+        now = self._outside(self.enabled_fences(), here, prev)
+        new = 0
+        for kind, far in now.items():
+            backup = self._backup.get(kind, 0.0)
+            if not self.breaches & kind or (backup and far >= backup):
+                new |= kind
+                if kind in self._backup:
+                    self._backup[kind] = far + _BACKUP
+        for kind in self._backup:
+            if kind not in now:
+                self._backup[kind] = 0.0
+        was = self.breaches
+        self.breaches = sum(now)
+        if new:
+            if not was:
+                self.breach_time_ms = int(self.v.autopilot.sim_time * 1000) & 0xFFFFFFFF
+            self.breach_count += bin(new).count("1")
+            self._on_breach(new)
 
-    def _on_breach(self) -> None:
+    def _on_breach(self, new: int) -> None:
         ap = self.v.autopilot
         if self.ardupilot:
             self.send_status()
         flying = ap.armed and not ap.on_ground
         if not flying:
             return
-        ap.event("FENCE_BREACH", ap.current, ARDUPILOT_BREACH if self.ardupilot else PX4_BREACH)
+        text = f"{fence_names(new)} breached" if self.ardupilot else PX4_BREACH
+        ap.event("FENCE_BREACH", ap.current, text)
         if self.ardupilot:
-            self.v.statustext(SEV_NOTICE, ARDUPILOT_BREACH)
+            self.v.statustext(SEV_NOTICE, text)
             action = int(self._param("FENCE_ACTION", 1))
             mode = None if action == 0 else ("LAND" if action == 3 else "RTL")
         else:
@@ -256,14 +309,18 @@ class FenceGuard:
             ap.set_mode(ap.p.mode(mode))
 
     def send_status(self) -> None:
-        """ArduPilot's FENCE_STATUS (only while the fence is enforced)."""
+        """ArduPilot's FENCE_STATUS (only while a fence is enforced): type MAXALT for the
+        ceiling, BOUNDARY for the circle or polygon (``GCS_MAVLINK::send_fence_status``)."""
         if not self.active:
             return
-        self.v.mav.fence_status_send(int(self.breached), min(self.breach_count, 65535),
-                                     FENCE_BREACH_BOUNDARY if self.breached else FENCE_BREACH_NONE,
+        kind = FENCE_BREACH_NONE
+        if self.breaches & ALT_MAX:
+            kind = FENCE_BREACH_MAXALT
+        if self.breaches & (CIRCLE | POLYGON):
+            kind = FENCE_BREACH_BOUNDARY
+        self.v.mav.fence_status_send(int(self.breached), min(self.breach_count, 65535), kind,
                                      self.breach_time_ms)
 
     def health_ok(self) -> bool:
         """SYS_STATUS geofence health: False while breached."""
         return not (self.active and self.breached)
-
