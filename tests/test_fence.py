@@ -205,8 +205,12 @@ def test_breach_watch_reports_each_new_breach_once():
     assert out[-1] == "Geofence: approaching or outside geofence"
 
 
+#: simple.json's goal is 332 m from home: ArduCopter's default 300 m circle fence would stop it
+WIDE = dict(FAST, params={"FENCE_RADIUS": 1000})
+
+
 def _fly(world, fence=None, **kw):
-    opts = FlightOptions.from_kwargs(seed=1, speedup=60, vehicle_options=FAST, **kw)
+    opts = FlightOptions.from_kwargs(seed=1, speedup=60, vehicle_options=WIDE, **kw)
     return Sortie(_roadmap(world), opts, fence=fence).run()
 
 
@@ -232,7 +236,7 @@ def test_breach_in_flight_px4_with_gf_action_rtl():
 def test_no_fence_skips_the_fence(tmp_path, capsys):
     path = tmp_path / "fenced.json"
     path.write_text(json.dumps(_roadmap(SHORT_AREA).to_dict()))
-    with Vehicle("udpin:127.0.0.1:0", speedup=20, home=HOME, **FAST) as v:
+    with Vehicle("udpin:127.0.0.1:0", speedup=20, home=HOME, **WIDE) as v:
         assert main(["upload", str(path), "--seed", "1", "--connect", v.connect_url, "--json", "--no-fence"]) == 0
         skipped = json.loads(capsys.readouterr().out)
         assert v.geo.count(FENCE) == 0 and v.geo.count(RALLY) == 0
@@ -297,3 +301,38 @@ def test_ceiling_and_circle_off_without_fence_enable():
     # Copter's defaults: FENCE_ENABLE 0, so neither the 100 m ceiling nor the 300 m circle acts
     r, log, statuses, fence = _fly_with_params({"FENCE_RADIUS": 50, "FENCE_ALT_MAX": 10})
     assert r.completed and not any(k == "FENCE_BREACH" for k, _ in log) and not statuses
+
+
+def test_a_mission_beyond_the_home_circle_is_refused_before_any_fence_upload(tmp_path, capsys):
+    # Copter's defaults: FENCE_TYPE 7, FENCE_RADIUS 300 m; simple.json's goal is 332 m away.
+    # Enabling the fence would enable that circle too: refused in one line, nothing replaced
+    path = tmp_path / "fenced.json"
+    path.write_text(json.dumps(_roadmap(SHORT_AREA).to_dict()))
+    with Vehicle("udpin:127.0.0.1:0", speedup=20, home=HOME, **FAST) as v:
+        assert main(["upload", str(path), "--seed", "1", "--connect", v.connect_url]) == 1
+        err = capsys.readouterr().err.strip().splitlines()
+        assert v.geo.count(FENCE) == 0 and v.param_server.values["FENCE_ENABLE"] == 0
+        assert len(v.mission()) == 9                # the mission itself went up (and stays)
+    assert len(err) == 1 and "FENCE_RADIUS 300 m" in err[0] and "332 m" in err[0]
+    assert "set FENCE_RADIUS above 332 or FENCE_TYPE 5" in err[0]
+    with Vehicle("udpin:127.0.0.1:0", speedup=20, home=HOME,
+                 **dict(FAST, params={"FENCE_ALT_MAX": 40, "FENCE_RADIUS": 1000})) as v:  # at 50 m
+        assert main(["upload", str(path), "--seed", "1", "--connect", v.connect_url]) == 1
+        err = capsys.readouterr().err.strip()
+        assert v.geo.count(FENCE) == 0
+    assert "FENCE_ALT_MAX 40 m" in err and "set FENCE_ALT_MAX above 50" in err
+
+
+def test_embedded_ardupilot_for_a_world_enforces_the_world_fence_only():
+    from mission.link.fence_params import embedded_world_params, mission_extent
+
+    assert embedded_world_params(_roadmap(SHORT_AREA), "ardupilot") == {"FENCE_TYPE": 4.0}
+    assert embedded_world_params(_roadmap(SHORT_AREA), "px4") == {}
+    plain = planner.load_roadmap(os.path.join(os.path.dirname(__file__), "..", "missions", "simple.json"))
+    assert embedded_world_params(plain, "ardupilot") == {}
+    far, high = mission_extent(_mission(5), HOME)          # items 300e-7 deg of latitude apart
+    assert far == pytest.approx(4 * 300e-7 * 110_940, rel=2e-3) and high == 30.0   # item 4
+    # flown by fly's own vehicle: no refusal, and the polygon breach is what stops it
+    r = Sortie(_roadmap(SHORT_AREA), FlightOptions.from_kwargs(seed=1, speedup=60,
+                                                               vehicle_options=FAST)).run()
+    assert [e.kind for e in r.events if e.kind == "FENCE_BREACH"] == ["FENCE_BREACH"]

@@ -138,8 +138,11 @@ def run_upload(args) -> int:
 
             ap = AUTOPILOT_PX4 if args.autopilot == "px4" else AUTOPILOT_ARDUPILOT
             home = _mission_for(args, roadmap, sample, baked, ap).home
+            from mission.link.fence_params import embedded_world_params
+
             vehicle = Vehicle("udpin:127.0.0.1:0", autopilot=args.autopilot, home=home,
-                              signing_key=key, boot_seconds=0.0).start()
+                              signing_key=key, boot_seconds=0.0,
+                              params=embedded_world_params(roadmap, args.autopilot)).start()
             url = vehicle.mavsdk_url if args.backend == "mavsdk" else vehicle.connect_url
         if args.backend == "mavsdk":
             res, autopilot, fence = _upload_mavsdk(args, url, key, roadmap, sample, baked)
@@ -220,7 +223,7 @@ def _upload_fence(args, link, roadmap, mission, res, uploader=None):
                                              retries=args.retries)
     try:
         return upload_world(link, roadmap.world, start=mission.home[:2], altitude=float(roadmap.altitude),
-                            uploader=uploader, **kw)
+                            uploader=uploader, mission=mission, **kw)
     except TransferError as exc:
         raise TransferError(f"mission uploaded ({res.items} items, verified; it stays on the vehicle), "
                             f"but {exc}", result=exc.result, mission_type=exc.mission_type) from None

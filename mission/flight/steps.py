@@ -164,6 +164,7 @@ class Sortie:
 
     def _start_embedded(self) -> None:
         from mission.flight.live_attacker import FlightAttacker
+        from mission.link.fence_params import embedded_world_params
         from mission.vehicle.sim import Countermeasure, Vehicle
 
         o = self.o
@@ -174,7 +175,9 @@ class Sortie:
                                speedup=self.speedup, home=m.home, attack=self.fa,
                                signing_key=self.key,
                                countermeasure=Countermeasure(m.actuator.kind, m.actuator.index),
-                               **_merged(self.cm.vehicle_options(self.seed),
+                               **_merged({**self.cm.vehicle_options(self.seed),
+                                          "params": embedded_world_params(self.roadmap,
+                                                                          o.embedded.autopilot)},
                                          dict(o.embedded.vehicle_options or {})))
         # a measured detection: the attacker counts the detector's, not the vehicle's
         self.fa.bind(self.vehicle) if self.cm.booked else self.fa.bind_reports(self.cm.detected_seqs)
@@ -247,7 +250,7 @@ class Sortie:
         from mission.link.fence import BreachWatch, upload_world
 
         self.fence_up = f = upload_world(self.link, world, start=self.mission.home[:2],
-                                         altitude=float(self.roadmap.altitude))
+                                         altitude=float(self.roadmap.altitude), mission=self.mission)
         self.upload_info.update(fence_items=f.fence_items, rally_items=f.rally_items)
         self.early("FENCE_UPLOADED", f.message)
         self.fence_watch = BreachWatch(lambda: self.sched.link if self.sched is not None else self.link,

@@ -40,7 +40,7 @@ import time
 from dataclasses import dataclass, replace
 from typing import Any, Callable
 
-from planner.errors import CommandError
+from planner.errors import CommandError, TransferError
 
 from mission.link import storage
 from mission.link.files import FenceCircle, FencePolygon, GeoFence, RallyPoint
@@ -186,7 +186,8 @@ class FenceUpload:
 
 
 def upload_world(link: Any, world: dict, *, start: tuple[float, float], altitude: float, enable: bool = True,
-                 uploader: Callable[..., Any] | None = None, **transfer: Any) -> FenceUpload:
+                 uploader: Callable[..., Any] | None = None, mission: Any = None,
+                 **transfer: Any) -> FenceUpload:
     """Upload ``world``'s geofence (mission_type 1) then its rally points (2), each verified by download.
 
     Parameters
@@ -199,13 +200,24 @@ def upload_world(link: Any, world: dict, *, start: tuple[float, float], altitude
         a stored fence is not enforced); PX4 enforces any stored fence (``GF_ACTION``)
     uploader : ``uploader(link, items, mission_type=..., verify=True)``; default
         :func:`mission.link.mission_transfer.upload` (``transfer`` keywords: its timeouts, retries)
+    mission : the :class:`mission.link.items.Mission` to be flown; with ``enable`` on ArduPilot it
+        is checked first against the ceiling and home circle that ``FENCE_ENABLE`` switches on too
+        (:func:`mission.link.fence_params.fence_conflict`)
 
     Raises
     ------
     TransferError
         A refusal or a failed verify of either type (the message names it: "geofence", "rally
-        points"); the mission already on the vehicle is not touched.
+        points"), or a ceiling / circle the mission would breach (nothing uploaded); the
+        mission already on the vehicle is not touched.
     """
+    ardupilot = int(getattr(link, "autopilot", 0)) == storage.ARDUPILOT and hasattr(link, "mav")
+    if enable and ardupilot and mission is not None:
+        from mission.link.fence_params import fence_conflict
+
+        conflict = fence_conflict(link, mission.items, mission.home)
+        if conflict is not None:
+            raise TransferError(f"geofence not uploaded: {conflict}", mission_type=FENCE)
     if uploader is None:
         from mission.link.mission_transfer import upload as uploader  # type: ignore[no-redef]
         transfer.setdefault("progress", False)
@@ -213,7 +225,7 @@ def upload_world(link: Any, world: dict, *, start: tuple[float, float], altitude
     res_f = uploader(link, fence, mission_type=FENCE, verify=True, **transfer)
     res_r = uploader(link, rally, mission_type=RALLY, verify=True, **transfer)
     enabled, note = None, ""
-    if enable and fence and int(getattr(link, "autopilot", 0)) == storage.ARDUPILOT and hasattr(link, "mav"):
+    if enable and fence and ardupilot:
         from mission.link.param import set_param
 
         try:

@@ -71,7 +71,7 @@ from mission.vehicle.gnss import make_gnss
 from mission.vehicle.fence import FenceGuard, GeoStore
 from mission.vehicle.kinematics import SpeedLimits
 from mission.vehicle.mission_server import MissionServer
-from mission.vehicle.params import ParamServer
+from mission.vehicle.params import ParamServer, float32
 from mission.vehicle.port import VehiclePort
 from mission.vehicle.reports import VehicleReports
 from mission.vehicle.telemetry import MISSION_CURRENT, Telemetry
@@ -147,6 +147,9 @@ class Vehicle(VehiclePort, VehicleReports, VehicleAccessors):
         commanded one (``cruise_speed`` or DO_CHANGE_SPEED), e.g. a sensor payload flown slowly
         while it works. 1 (default): defending costs no speed. What a calibration flight
         measures for it: :mod:`mission.flight.calibrate`.
+    params : dict, optional
+        Parameter values at boot, as a SITL defaults file sets them (e.g. ``{"FENCE_RADIUS":
+        1000}``); an unknown name is a VehicleError.
 
     Raises
     ------
@@ -164,7 +167,8 @@ class Vehicle(VehiclePort, VehicleReports, VehicleAccessors):
                  countermeasure: Countermeasure | None = None, relay_count: int | None = None,
                  system_id: int = 1, component_id: int = 1, position_rate: float = 10.0,
                  legacy_glitch_names: bool = False, gnss: Any = None,
-                 booked_detection: bool = True, defend_speed_factor: float = 1.0):
+                 booked_detection: bool = True, defend_speed_factor: float = 1.0,
+                 params: dict | None = None):
         if autopilot not in PERSONALITIES:
             raise VehicleError(f"autopilot must be one of {', '.join(PERSONALITIES)}, not {autopilot!r}")
         if not 0 < speedup <= MAX_SPEEDUP:
@@ -195,6 +199,10 @@ class Vehicle(VehiclePort, VehicleReports, VehicleAccessors):
                                       upload_timeout=upload_timeout, request_resend=request_resend)
         self._commands = CommandServer(self)
         self.param_server = ParamServer(self, legacy_glitch_names=legacy_glitch_names)
+        for name, value in (params or {}).items():     # boot defaults: not logged as changes
+            if name not in self.param_server.values:
+                raise VehicleError(f"params: no parameter {name!r} on {autopilot}")
+            self.param_server.values[name] = float32(value)
         self.autopilot.booked_detection = bool(booked_detection)
         self.autopilot.defend_speed_factor = float(defend_speed_factor)
         try:                                    # mission.vehicle.gnss (None: fly on truth)
