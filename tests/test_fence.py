@@ -287,10 +287,10 @@ def test_home_circle_breach_with_fence_enable_and_no_stored_fence():
 
 
 def test_ceiling_breach_on_the_climb_is_max_alt():
-    # the mission climbs to 50 m: a 30 m ceiling is breached on the way up (MAXALT), then RTL.
-    # x10: the GCS must see the armed HEARTBEAT (1 Hz wall) before the breach ends the flight
+    # the mission climbs to 50 m: a 30 m ceiling is breached on the way up (MAXALT), then RTL;
+    # the GCS sees the vehicle armed and disarmed (HEARTBEAT once per simulated second)
     r, log, statuses, fence = _fly_with_params({"FENCE_ENABLE": 1, "FENCE_ALT_MAX": 30,
-                                                "FENCE_TYPE": 1}, speedup=10.0)
+                                                "FENCE_TYPE": 1})
     assert [t for k, t in log if k == "FENCE_BREACH"][:1] == ["Max Alt fence breached"]
     assert any(s.breach_status == 1 and s.breach_type == 2 for s in statuses)   # MAXALT
     assert ("MODE", "RTL") in log and not r.completed
@@ -336,3 +336,29 @@ def test_embedded_ardupilot_for_a_world_enforces_the_world_fence_only():
     r = Sortie(_roadmap(SHORT_AREA), FlightOptions.from_kwargs(seed=1, speedup=60,
                                                                vehicle_options=FAST)).run()
     assert [e.kind for e in r.events if e.kind == "FENCE_BREACH"] == ["FENCE_BREACH"]
+
+
+def _landing(rally, **params):
+    """Where the SHORT_AREA breach flight (RTL at the area's north edge, 140 m from home) lands."""
+    world = dict(SHORT_AREA, rally=rally)
+    opts = FlightOptions.from_kwargs(seed=1, speedup=60,
+                                     vehicle_options=dict(FAST, params=params) if params else FAST)
+    r = Sortie(_roadmap(world), opts).run()
+    assert not r.completed and any(e.kind == "FENCE_BREACH" for e in r.events)
+    lat, lon = r.positions[-1][1:3]
+    e, n = planner.geo.geodetic_to_local([lat], [lon], [0.0], (HOME[0], HOME[1], 0.0))
+    return float(e[0]), float(n[0])
+
+
+def test_rtl_lands_at_the_closest_rally_point_as_ardupilot():
+    near = {"lat": -35.3622, "lon": 149.1655, "alt": 40.0}     # ~25 m from where it turns back
+    e, n = _landing([near])
+    assert abs(n - 118.0) < 8 and abs(e - 24.0) < 8, (e, n)      # landed at the rally point
+    # RALLY_LIMIT_KM: a rally point 0.3+ km from the vehicle is not used (home is)
+    e, n = _landing([{"lat": -35.3595, "lon": 149.1690, "alt": 40.0}])
+    assert np.hypot(e, n) < 8, (e, n)
+    # home closer than the rally point: home, unless RALLY_INCL_HOME = 0
+    behind = {"lat": -35.3640, "lon": 149.1652, "alt": 40.0}   # 80 m south of home
+    assert np.hypot(*_landing([behind])) < 8
+    e, n = _landing([behind], RALLY_INCL_HOME=0)
+    assert abs(n + 82.0) < 8, (e, n)

@@ -31,6 +31,7 @@ import time
 from contextlib import contextmanager
 from pathlib import Path
 
+import numpy as np
 import pytest
 from pymavlink import mavutil
 
@@ -131,6 +132,18 @@ def test_fresh_ardupilot_link_carries_only_the_no_stream_set():
     assert "HEARTBEAT" in seen and seen <= allowed, seen - allowed
     assert not seen & STREAMED
     assert 2 <= count(msgs, "HEARTBEAT") <= 4          # 1 Hz
+
+
+def test_heartbeat_once_per_simulated_second_as_recorded():
+    # ArduCopter SITL at speedup 5 (arducopter-3 transcript): a HEARTBEAT every 0.2 s wall
+    recorded = tlog("arducopter-3-streams-requested.tlog")
+    beats = [m._timestamp for m in recorded if m.get_type() == "HEARTBEAT"
+             and m.get_srcSystem() == 1 and m.get_srcComponent() == 1]
+    gap = float(np.median(np.diff(beats)))
+    assert abs(gap - 0.2) < 0.02
+    with vehicle(speedup=5.0) as (v, g):
+        msgs = collect(g, 2.0, {"HEARTBEAT"})
+    assert 8 <= count(msgs, "HEARTBEAT") <= 12          # 5 per wall second, as recorded
 
 
 def test_set_message_interval_streams_at_that_rate_and_off_again():

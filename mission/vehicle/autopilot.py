@@ -259,6 +259,11 @@ class Autopilot(MissionExecution):
         self.sink.mission_current_changed()
         return True
 
+    def _rtl_point(self, e: float, n: float) -> tuple[float, float]:
+        """RTL's destination from (e, n): the sink's rally logic, home without one."""
+        where = getattr(self.sink, "rtl_destination", None)
+        return where((float(e), float(n))) if where is not None else (0.0, 0.0)
+
     def _apply_mode(self) -> None:
         b = self.mode.behaviour
         if not self.armed:
@@ -270,7 +275,7 @@ class Autopilot(MissionExecution):
         elif b == "hold":
             self.kin.hold(None, ("hold",)) if not self.on_ground else self.kin.stop()
         elif b == "rtl":
-            self.kin.goto((0.0, 0.0, u), ("rtl_approach", None))
+            self.kin.goto((*self._rtl_point(e, n), u), ("rtl_approach", None))
         elif b == "land":
             self.kin.goto((e, n, 0.0), ("touchdown", None))
         elif b == "takeoff":

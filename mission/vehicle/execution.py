@@ -130,7 +130,7 @@ class MissionExecution(_Base):
                 te, tn, _ = self._target(it)
                 self._goto((te, tn, u), ("land_approach", seq))
         elif c == NAV_RETURN_TO_LAUNCH:
-            self._goto((0.0, 0.0, u), ("rtl_approach", seq))
+            self._goto((*self._rtl_point(e, n), u), ("rtl_approach", seq))
         elif c == NAV_DELAY:
             self.kin.hold(it.param1 if it.param1 > 0 else 0.0, ("nav", seq))
         elif c == NAV_LOITER_UNLIM:

@@ -27,8 +27,12 @@ fence and no home yet) or ``Arm: Vehicle breaching Polygon fence`` (``AC_Fence::
 stored fence unless ``GF_ACTION`` = 0 (1 warning, 2 HOLD, the default, 3 RTL, 4 terminate, 5
 LAND): arming and a breach in flight give ``Geofence: approaching or outside geofence``
 (CRITICAL, ``HealthAndArmingChecks/checks/geofenceCheck.cpp``). The checks use the true
-position (a GPS glitch offsets only what is reported). Rally points are stored and served, not
-flown to.
+position (a GPS glitch offsets only what is reported).
+
+Rally points (:func:`rtl_destination`): ArduCopter's RTL (the mode, a fence action, or a mission's
+RETURN_TO_LAUNCH) flies to the closest stored rally point, or home when it is closer and
+``RALLY_INCL_HOME`` = 1 (default) or no rally point is within ``RALLY_LIMIT_KM`` (0.3 km) of the
+vehicle, and lands there (``AP_Rally::calc_best_rally_or_home_location``). PX4 returns home.
 """
 
 from __future__ import annotations
@@ -48,7 +52,7 @@ from mission.vehicle.personality import SEV_CRITICAL, SEV_INFO, SEV_NOTICE, SEV_
 if TYPE_CHECKING:
     from mission.vehicle.sim import Vehicle
 
-__all__ = ["GeoStore", "FenceGuard", "FENCE_STATUS", "ARDUPILOT_BREACH", "PX4_BREACH", "fence_names",
+__all__ = ["GeoStore", "FenceGuard", "rtl_destination", "FENCE_STATUS", "ARDUPILOT_BREACH", "PX4_BREACH", "fence_names",
            "ALT_MAX", "CIRCLE", "POLYGON"]
 
 FENCE_STATUS = 162                   # message id (ardupilotmega.xml, also common)
@@ -324,3 +328,25 @@ class FenceGuard:
     def health_ok(self) -> bool:
         """SYS_STATUS geofence health: False while breached."""
         return not (self.active and self.breached)
+
+
+def rtl_destination(vehicle: Vehicle, here: tuple[float, float]) -> tuple[float, float]:
+    """Where RTL goes from ``here`` (east, north m from home): the closest stored rally point on
+    ArduPilot (module docstring), home otherwise (``(0, 0)``)."""
+    items = vehicle.geo.items[RALLY] if vehicle.personality.name == "ardupilot" else []
+    if not items:
+        return (0.0, 0.0)
+    values = vehicle.param_server.values
+    home = vehicle.autopilot.home
+    lat = np.array([it.x / 1e7 for it in items])
+    lon = np.array([it.y / 1e7 for it in items])
+    e, n, _ = pymap3d.geodetic2enu(lat, lon, np.full(lat.shape, home[2]), *home)
+    d = np.hypot(e - here[0], n - here[1])
+    k = int(np.argmin(d))
+    limit = float(values.get("RALLY_LIMIT_KM", 0.3)) * 1000.0
+    from_home = float(np.hypot(*here))
+    if limit > 0 and float(d[k]) > limit:
+        return (0.0, 0.0)              # every rally point beyond RALLY_LIMIT_KM from here
+    if float(values.get("RALLY_INCL_HOME", 1)) == 1 and not float(d[k]) < from_home:
+        return (0.0, 0.0)
+    return (float(e[k]), float(n[k]))

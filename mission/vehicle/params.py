@@ -115,7 +115,8 @@ def param_table(autopilot: str, *, speedup: float = 1.0, cruise_speed: float = 1
         table.update(SIM_SPEEDUP=speedup, WPNAV_SPEED=cruise_speed * 100.0,
                      WPNAV_SPEED_UP=climb_speed * 100.0, FENCE_ENABLE=0.0, FENCE_TYPE=7.0,
                      FENCE_ACTION=1.0, FENCE_ALT_MAX=100.0, FENCE_RADIUS=300.0,
-                     FENCE_MARGIN=2.0)  # Copter defaults (mission.vehicle.fence)
+                     FENCE_MARGIN=2.0, RALLY_INCL_HOME=1.0,
+                     RALLY_LIMIT_KM=0.3)  # Copter defaults (mission.vehicle.fence)
         table.update(GNSS_PARAMS)   # second receiver, source selection (mission.vehicle.gnss)
     elif autopilot == "px4":
         table = {"MPC_XY_CRUISE": cruise_speed, "MPC_Z_VEL_MAX_UP": climb_speed,

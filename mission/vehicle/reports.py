@@ -46,6 +46,13 @@ class VehicleReports:
         """Send MISSION_ITEM_REACHED (once per NAV item)."""
         self.mav.mission_item_reached_send(int(seq))
 
+    def rtl_destination(self, here: tuple[float, float]) -> tuple[float, float]:
+        """Where RTL flies from ``here`` (ENU m): a rally point or home
+        (:func:`mission.vehicle.fence.rtl_destination`)."""
+        from mission.vehicle.fence import rtl_destination
+
+        return rtl_destination(self, here)
+
     def mission_current_changed(self) -> None:
         """Queue a MISSION_CURRENT for the end of this loop iteration (if it streams)."""
         self._mc_dirty = True

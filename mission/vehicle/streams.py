@@ -61,11 +61,14 @@ def default_intervals(personality: Personality, *, streams: bool | None = None,
     """Wall seconds between unasked messages (None: only on request) for a personality.
 
     ``streams`` overrides ``personality.streams_by_default`` (True: also stream the
-    telemetry PX4 sends unasked; False: only HEARTBEAT, and ArduPilot's TIMESYNC, which goes
-    every 10 s of *simulated* time: ``10 / speedup`` wall seconds, as recorded at speedup 5).
+    telemetry PX4 sends unasked; False: only HEARTBEAT, once per simulated second, and
+    ArduPilot's TIMESYNC, which goes every 10 s of *simulated* time: ``10 / speedup`` wall
+    seconds, as recorded at speedup 5).
     """
     streams = personality.streams_by_default if streams is None else bool(streams)
-    out: dict[int, float | None] = {HEARTBEAT: 1.0}
+    # HEARTBEAT: 1 Hz of simulated time (ArduCopter SITL at speedup 5: every 0.2 s wall in the
+    # recorded transcripts), at most 50 per wall second
+    out: dict[int, float | None] = {HEARTBEAT: max(1.0 / max(1.0, float(speedup)), 0.02)}
     if personality.name == "ardupilot":
         out[TIMESYNC] = TIMESYNC_SIM_PERIOD / max(1.0, float(speedup))
     if streams:
