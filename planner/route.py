@@ -153,7 +153,10 @@ class SecureRoute:
         ids = rm.node_ids
         plain = [_plain(n) for n in ids]
         # whole columns through tolist(): one pass in C instead of five numpy reads per edge
-        cols = ([plain[i] for i in rm.tail.tolist()], [plain[i] for i in rm.head.tolist()],
+        tails, heads = rm.tail.tolist(), rm.head.tolist()
+        if plain != list(range(len(plain))):             # ids other than their own indices
+            tails, heads = [plain[i] for i in tails], [plain[i] for i in heads]
+        cols = (tails, heads,
                 rm.stages.tolist(), np.asarray(self.costs.attacked, dtype=float).tolist(),
                 np.asarray(self.costs.nominal, dtype=float).tolist(),
                 np.asarray(self.meta.edge_usage, dtype=float).tolist(),
