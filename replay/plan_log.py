@@ -169,6 +169,42 @@ def _log_edges(log, rm, use: np.ndarray, att: np.ndarray, enu: np.ndarray,
                                       (len(hit), 1)), radii=_ui(3.0 + 9.0 * att[hit])))
 
 
+def label_points(a: np.ndarray, b: np.ndarray, fractions=(0.5, 0.3, 0.7, 0.2, 0.8)) -> np.ndarray:
+    """Where to label each segment ``a[i]``-``b[i]``: at its midpoint unless a label already placed
+    is nearer than a third of the median segment length; then the first of ``fractions`` along
+    it that keeps that distance (else the farthest one), so labels of adjacent edges (which
+    share an end) do not sit on each other."""
+    a, b = np.asarray(a, float).reshape(-1, 3), np.asarray(b, float).reshape(-1, 3)
+    if len(a) == 0:
+        return a
+    gap = float(np.median(np.linalg.norm(b - a, axis=1))) / 3.0
+    out = np.empty_like(a)
+    if not gap > 0:
+        out[:] = 0.5 * (a + b)
+        return out
+    grid: dict[tuple, list] = {}            # placed labels by cell of side ``gap``
+
+    def nearest(p: np.ndarray) -> float:
+        cx, cy, cz = (int(c) for c in np.floor(p / gap))
+        near = [q for dx in (-1, 0, 1) for dy in (-1, 0, 1) for dz in (-1, 0, 1)
+                for q in grid.get((cx + dx, cy + dy, cz + dz), ())]
+        return min((float(np.linalg.norm(p - q)) for q in near), default=np.inf)
+
+    for i in range(len(a)):
+        best, best_d = None, -1.0
+        for f in fractions:
+            p = a[i] + f * (b[i] - a[i])
+            d = nearest(p)
+            if d >= gap:
+                best = p
+                break
+            if d > best_d:
+                best, best_d = p, d
+        out[i] = best
+        grid.setdefault(tuple(int(c) for c in np.floor(best / gap)), []).append(best)
+    return out
+
+
 def _log_key_labels(log, route, sample, att: np.ndarray, enu: np.ndarray) -> None:
     """The labels shown in 3D (``world/roadmap/labels``): the ids of the nodes of the path to
     fly (when node ids are hover-only, i.e. more than ``SHOWN_NODE_LABELS`` nodes), and P(att) at
@@ -186,9 +222,9 @@ def _log_key_labels(log, route, sample, att: np.ndarray, enu: np.ndarray) -> Non
             labels.append(f"{what}{ids[i]}")
             colors.append(ent.START_COLOR if i == rm.start else
                           ent.GOAL_COLOR if i == rm.goal else ent.SAMPLED_COLOR)
-    for e in np.flatnonzero(att > _EPS):
-        t, h = int(rm.tail[e]), int(rm.head[e])
-        pts.append(0.5 * (enu[t] + enu[h]))
+    hit = np.flatnonzero(att > _EPS)
+    for e, at in zip(hit.tolist(), label_points(enu[rm.tail[hit]], enu[rm.head[hit]])):
+        pts.append(at)
         labels.append(f"P(att)={att[e]:.2f}")          # which edge: hover, the bars' list
         colors.append(ent.ATTACK_COLOR)
     log(ent.WORLD_LABELS, rr.Points3D(np.asarray(pts, dtype=float).reshape(-1, 3),

@@ -346,3 +346,23 @@ def main(png: str) -> None:
 
 if __name__ == "__main__":
     main(sys.argv[1] if len(sys.argv) > 1 else str(ROOT / "docs" / "roadmap-100.png"))
+
+
+def test_labels_of_adjacent_attacked_edges_do_not_sit_on_each_other():
+    from replay.plan_log import label_points
+
+    # a star: eight 100 m edges from one node, every one attacked; their midpoints would be
+    # 38 m apart at most (fine), but short spokes next to long ones put them on each other
+    ang = np.linspace(0, 2 * np.pi, 8, endpoint=False)
+    a = np.zeros((16, 3))
+    b = np.c_[np.r_[np.cos(ang), np.cos(ang)], np.r_[np.sin(ang), np.sin(ang)], np.zeros(16)]
+    b[8:] *= 100.0 * 1.05                 # twin edges almost on top of the first eight
+    b[:8] *= 100.0
+    pts = label_points(a, b)
+    d = np.linalg.norm(pts[:, None] - pts[None], axis=-1) + np.eye(16) * 1e9
+    assert d.min() >= 100.0 / 3.0 - 1e-9            # a third of the median edge apart
+    for p, u, v in zip(pts, a, b):                  # every label on its own edge
+        t = np.dot(p - u, v - u) / np.dot(v - u, v - u)
+        assert 0.15 < t < 0.85 and np.linalg.norm(u + t * (v - u) - p) < 1e-9
+    mid = label_points(a[:1], b[:1])
+    assert np.allclose(mid, 0.5 * b[:1])            # a lone edge: its midpoint
