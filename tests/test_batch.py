@@ -22,7 +22,18 @@ from mission.batch.runner import BatchInterrupted, run_batch
 from planner.edge_game import solve_edge_game
 from planner.errors import BatchError
 
+try:
+    from lowflight import write_low
+except ImportError:  # pragma: no cover
+    from tests.lowflight import write_low
+
 ROOT = Path(__file__).resolve().parents[1]
+
+
+def _ctrl_c_default() -> None:
+    """In the child: Ctrl-C as a terminal's (a pytest started in the background inherits
+    SIGINT ignored, and the child would fly on)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 MISSIONS = ROOT / "missions"
 SIMPLE = MISSIONS / "simple.json"
 # W_NE and L_SEA of the paper's simple network (test_cli_plan: attacker indifference by hand)
@@ -299,7 +310,8 @@ def test_resume_after_kill_does_no_finished_job_twice(tmp_path, sig):
     journal = out / "results.jsonl"
     proc = subprocess.Popen([sys.executable, "-c", BOOT, "batch", str(batch), "--out", str(out),
                              "--workers", "2"], cwd=ROOT, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+                            stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            preexec_fn=_ctrl_c_default)
     try:
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline:
@@ -635,10 +647,14 @@ def test_sitl_batch_flies_with_gps_glitches_on_a_vehicle_given_by_connect(tmp_pa
     jobs = load_batch(MISSIONS / "batch-sitl.toml")
     assert len(jobs) == 5 and all(j.action == "fly" and j.params["physical_attack"] == "gps-glitch"
                                   for j in jobs)
+    # the shipped file as it is, beside its roadmap at 10 m (tests/lowflight.py): the same jobs,
+    # stages and attacks, a shorter climb and descent in each of the five sorties
+    batch = tmp_path / "batch-sitl.toml"
+    batch.write_text((MISSIONS / "batch-sitl.toml").read_text())
+    write_low(SIMPLE, tmp_path)
     with Vehicle("udpin:127.0.0.1:0", speedup=40, home=home, boot_seconds=0.05,
                  prearm_seconds=0.05) as v:
-        res = run_batch(MISSIONS / "batch-sitl.toml", out=tmp_path / "out", workers=2,
-                        connect=v.connect_url)
+        res = run_batch(batch, out=tmp_path / "out", workers=2, connect=v.connect_url)
         params = v.params
         log = v.param_log
     assert res.ok == 5, [r.get("error") for r in res.rows]

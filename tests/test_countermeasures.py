@@ -35,6 +35,11 @@ from planner.errors import LinkError, MissionError
 from planner.roadmap import load_roadmap
 from planner.route import solve
 
+try:
+    from lowflight import low_roadmap
+except ImportError:  # pragma: no cover
+    from tests.lowflight import low_roadmap
+
 pytestmark = pytest.mark.timeout(90)
 
 SIMPLE = os.path.join(os.path.dirname(__file__), "..", "missions", "simple.json")
@@ -47,6 +52,13 @@ CHANGED = ("SIM_GPS2_ENABLE", "GPS2_TYPE", "GPS_PRIMARY", "GPS_AUTO_SWITCH", "SI
 @pytest.fixture(scope="module")
 def route():
     return solve(load_roadmap(SIMPLE))
+
+
+@pytest.fixture(scope="module")
+def low_route():
+    """The same route at 10 m (tests/lowflight.py): the same stages, attacks and detections,
+    flown after a shorter climb and before a shorter descent."""
+    return solve(low_roadmap(SIMPLE))
 
 
 def model(north: float, east: float, **kw):
@@ -175,9 +187,10 @@ def test_vehicle_reports_estimate_receivers_ekf_and_truth():
 
 # ------------------------------------------------------------------------------- sorties
 @pytest.fixture(scope="module")
-def crosscheck_flight(route):
-    return fly(SIMPLE, route=route, seed=1, speedup=10, countermeasure="gnss-crosscheck",
-               attack_edge=("S", "T"), attack_policy="always", vehicle_options=FAST)
+def crosscheck_flight(low_route):
+    return fly(low_route.roadmap, route=low_route, seed=1, speedup=10,
+               countermeasure="gnss-crosscheck", attack_edge=("S", "T"), attack_policy="always",
+               vehicle_options=FAST)
 
 
 def param_history(result):
@@ -244,16 +257,16 @@ def test_record_json_and_recording_carry_the_measures(crosscheck_flight, tmp_pat
     assert {"/flight/detection_latency_s", "/flight/cross_track_m"} <= paths
 
 
-def test_ctrl_c_after_the_mitigation_restores_every_parameter(route):
+def test_ctrl_c_after_the_mitigation_restores_every_parameter(low_route):
     class Interrupt:
         def on_event(self, e):
             if e.kind == "MITIGATED":
                 raise KeyboardInterrupt
 
     with pytest.raises(FlightInterrupted) as exc:
-        fly(SIMPLE, route=route, seed=1, speedup=10, countermeasure="gnss-crosscheck",
-            attack_edge=("S", "T"), attack_policy="always", vehicle_options=FAST,
-            observer=Interrupt())
+        fly(low_route.roadmap, route=low_route, seed=1, speedup=10,
+            countermeasure="gnss-crosscheck", attack_edge=("S", "T"), attack_policy="always",
+            vehicle_options=FAST, observer=Interrupt())
     r = exc.value.result
     assert r.interrupted and "GPS_PRIMARY" in param_history(r)
     assert_all_restored(r)

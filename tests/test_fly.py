@@ -35,12 +35,20 @@ from planner.route import solve
 
 try:
     from lossproxy import LossProxy
+    from lowflight import low_roadmap, write_low
 except ImportError:  # pragma: no cover
     from tests.lossproxy import LossProxy
+    from tests.lowflight import low_roadmap, write_low
 
 pytestmark = pytest.mark.timeout(60)
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+def _ctrl_c_default() -> None:
+    """In the child: Ctrl-C as a terminal's (a pytest started in the background inherits
+    SIGINT ignored, and the child would fly on)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 SIMPLE = ROOT / "missions" / "simple.json"
 W_NE = 86.648285585169
 S = [[30.0, 30.0], [70.0, 10.0]]  # missions/simple.json: rows D, ND; columns A, NA
@@ -164,8 +172,9 @@ def test_link_cut_mid_flight_missed_stages_reported(route):
                 proxies[0].cut = True
                 threading.Timer(2.5, lambda: setattr(proxies[0], "cut", False)).start()
 
+    low = low_roadmap(SIMPLE)   # at 10 m (tests/lowflight.py): the same stages, a shorter climb
     try:
-        r = fly(SIMPLE, route=route, seed=1, speedup=10, via=via, observer=CutAtStage2(),
+        r = fly(low, route=solve(low), seed=1, speedup=10, via=via, observer=CutAtStage2(),
                 silence=1.0, vehicle_options=FAST)
     finally:
         for p in proxies:
@@ -289,9 +298,10 @@ def test_cli_fly_json_and_tlog(tmp_path):
 
 def test_cli_fly_ctrl_c_switches_off_and_exits_130(tmp_path):
     tlog = tmp_path / "i.tlog"
-    p = subprocess.Popen([sys.executable, "-m", "mission.cli", "fly", str(SIMPLE), "--seed", "3",
+    low = write_low(SIMPLE, tmp_path)  # at 10 m (tests/lowflight.py): a 0.3 s climb at x10
+    p = subprocess.Popen([sys.executable, "-m", "mission.cli", "fly", str(low), "--seed", "3",
                           "--speedup", "10", "--tlog", str(tlog)], cwd=ROOT, stdout=subprocess.PIPE,
-                         stderr=subprocess.PIPE, text=True)
+                         stderr=subprocess.PIPE, text=True, preexec_fn=_ctrl_c_default)
     try:
         deadline = time.monotonic() + 30
         for line in p.stdout:  # wait until the first stage is over

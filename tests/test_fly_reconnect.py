@@ -23,12 +23,13 @@ import pytest
 
 from mission import fly
 from mission.vehicle.sim import Vehicle
-from planner.roadmap import load_roadmap
 from planner.route import solve
 
 try:
+    from lowflight import low_roadmap
     from tcpproxy import TcpProxy
 except ImportError:  # pragma: no cover
+    from tests.lowflight import low_roadmap
     from tests.tcpproxy import TcpProxy
 
 pytestmark = pytest.mark.timeout(60)
@@ -61,7 +62,9 @@ def value_at(actuator_log, sim_time):
 
 @pytest.fixture(scope="module")
 def route():
-    return solve(load_roadmap(SIMPLE))
+    """missions/simple.json flown at 10 m (tests/lowflight.py): the same stages, a shorter
+    take-off and landing."""
+    return solve(low_roadmap(SIMPLE))
 
 
 # seed 1: path S-T, no release around the cut; seed 13: path S-T, stage 1 defends and stage 2
@@ -95,7 +98,7 @@ def test_tcp_link_cut_reconnects_and_reports_missed_stages(route, seed, tmp_path
                     marks[ev.kind] = v.state().sim_time
 
         try:
-            r = fly(SIMPLE, route=route, connect=proxy.url, seed=seed, silence=0.5,
+            r = fly(rm, route=route, connect=proxy.url, seed=seed, silence=0.5,
                     observer=CutDuringStage1(), timeout=50, tlog=tmp_path / "cut.tlog")
         finally:
             for t in timers:

@@ -11,7 +11,9 @@ abort or a hang (issue 12, "Bad input found by fuzzing").
   per session) with bytes flipped, timestamps damaged or the file cut short, through the CLI in a
   child process: exit 0 or 2, at most one line on stderr, no signal, no hang.
 
-Examples are derandomized (the same cases in every run) and few for the CLI cases (~1.5 s each).
+Examples are derandomized (the same cases in every run) and few for the CLI cases. Each CLI case
+is its own ``python -m mission.cli`` process, forked from a server that imported the CLI's
+modules once (tests/cli_forks.py): ~0.2-0.9 s a case instead of ~1-1.5 s.
 """
 
 from __future__ import annotations
@@ -42,6 +44,11 @@ from planner.route import solve
 from replay import rrd_guard
 from replay.errors import ReplayError
 from replay.summary import summarize_rrd
+
+try:
+    from cli_forks import CliForks
+except ImportError:  # pragma: no cover
+    from tests.cli_forks import CliForks
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -370,6 +377,29 @@ def _record_offsets(data: bytes) -> list[int]:
     return out
 
 
+#: what ``replay FLIGHT.tlog --roadmap R -o FILE.rrd`` and ``replay FILE.rrd --summary`` import
+TLOG_MODULES = ("mission.cli.app", "mission.cli.replay", "replay.tlog", "replay.flight",
+                "planner.route", "planner.maxflow")
+SUMMARY_MODULES = ("mission.cli.app", "mission.cli.replay", "replay.summary", "replay.rrd_guard")
+
+
+@pytest.fixture(scope="module")
+def tlog_cli():
+    """``python -m mission.cli`` for tlog replays: one forked process a call (run_cli's result).
+    Asked for before ``flown``: the server imports while the flight is flown."""
+    forks = CliForks(ROOT, TLOG_MODULES).start()
+    yield forks.run
+    forks.close()
+
+
+@pytest.fixture(scope="module")
+def summary_cli():
+    """``python -m mission.cli`` for rrd summaries: one forked process a call."""
+    forks = CliForks(ROOT, SUMMARY_MODULES).start()
+    yield forks.run
+    forks.close()
+
+
 @pytest.fixture(scope="module")
 def flown(tmp_path_factory):
     """A real flight of missions/simple.json on the embedded vehicle: its .rrd and .tlog."""
@@ -396,17 +426,17 @@ def assert_clean_end(r, bad: Path, out: Path | None = None) -> None:
 
 @CLI_CASES
 @given(data=st.data())
-def test_damaged_tlog_replay_exits_cleanly(flown, data):
+def test_damaged_tlog_replay_exits_cleanly(tlog_cli, flown, data):
     _rrd, tlog, tmp = flown
     raw = tlog.read_bytes()
     bad, out = tmp / "damaged.tlog", tmp / "damaged-out.rrd"
     bad.write_bytes(_damage(data, raw, stamps=_record_offsets(raw)))
     out.unlink(missing_ok=True)
-    assert_clean_end(run_cli("replay", bad, "--roadmap", SIMPLE, "-o", out), bad, out)
+    assert_clean_end(tlog_cli("replay", bad, "--roadmap", SIMPLE, "-o", out), bad, out)
 
 
 @pytest.mark.parametrize("byte,value,lenient_ok", [(0, 0x7F, True), (2, 0x00, True)])
-def test_a_damaged_timestamp_is_a_one_line_error(flown, byte, value, lenient_ok):
+def test_a_damaged_timestamp_is_a_one_line_error(tlog_cli, flown, byte, value, lenient_ok):
     """The stamp of one record far beyond 2100 (once: OverflowError in rerun's flight_time) or
     days away from its neighbours: strict is exit 2 naming it; --lenient drops or keeps it."""
     _rrd, tlog, tmp = flown
@@ -415,31 +445,31 @@ def test_a_damaged_timestamp_is_a_one_line_error(flown, byte, value, lenient_ok)
     raw[offsets[len(offsets) // 2] + byte] = value
     bad, out = tmp / f"stamp{byte}.tlog", tmp / f"stamp{byte}.rrd"
     bad.write_bytes(bytes(raw))
-    r = run_cli("replay", bad, "--roadmap", SIMPLE, "-o", out)
+    r = tlog_cli("replay", bad, "--roadmap", SIMPLE, "-o", out)
     assert_clean_end(r, bad, out)
     assert r.returncode == 2 and "timestamp" in r.stderr
-    r = run_cli("replay", bad, "--roadmap", SIMPLE, "-o", out, "--lenient")
+    r = tlog_cli("replay", bad, "--roadmap", SIMPLE, "-o", out, "--lenient")
     assert_clean_end(r, bad, out)
     assert (r.returncode == 0) == lenient_ok and out.exists() == lenient_ok
 
 
 @CLI_CASES
 @given(data=st.data())
-def test_damaged_rrd_summary_exits_cleanly(flown, data):
+def test_damaged_rrd_summary_exits_cleanly(flown, summary_cli, data):
     rrd, _tlog, tmp = flown
     bad = tmp / "damaged.rrd"
     bad.write_bytes(_damage(data, rrd.read_bytes()))
     lenient = ["--lenient"] if data.draw(st.booleans(), label="lenient") else []
-    assert_clean_end(run_cli("replay", bad, "--summary", *lenient), bad)
+    assert_clean_end(summary_cli("replay", bad, "--summary", *lenient), bad)
 
 
-def test_a_good_recording_summarises_as_before(flown):
+def test_a_good_recording_summarises_as_before(flown, summary_cli):
     """The guarded summary (child process) equals the in-process read, and the CLI prints it."""
     from replay.summary import format_summary, summarize_here
 
     rrd = flown[0]
     assert summarize_rrd(rrd) == summarize_here(rrd)
-    r = run_cli("replay", rrd, "--summary")
+    r = summary_cli("replay", rrd, "--summary")
     assert r.returncode == 0 and r.stdout.strip() == format_summary(summarize_here(rrd))
 
 

@@ -20,11 +20,17 @@ import pytest
 from pymavlink import mavutil
 
 from mission.link.items import Actuator
+from mission.flight.session import open_vehicle_link
 from mission.link.connection import open_link
 from mission.link.streams import StreamSpec, flight_streams, request_streams
 from mission.link.output_watch import OutputWatch
 from mission.vehicle.sim import Vehicle
 from planner.errors import LinkError
+
+try:
+    from lowflight import low_roadmap
+except ImportError:  # pragma: no cover
+    from tests.lowflight import low_roadmap
 
 pytestmark = pytest.mark.timeout(120)
 ROOT = Path(__file__).resolve().parents[1]
@@ -119,7 +125,8 @@ def test_a_required_stream_that_never_arrives_is_a_one_line_error_naming_it():
 
 def test_vehicle_streams_at_the_requested_rate_and_restore_sets_the_default_back():
     with Vehicle("udpin:127.0.0.1:0", speedup=1, boot_seconds=0.0) as v:
-        with open_link(v.connect_url) as link:
+        # opened as fly opens the embedded vehicle: a HEARTBEAT asked for, not waited up to 1 s for
+        with open_vehicle_link(v.connect_url, None, None, poke=True) as link:
             rep = request_streams(link, [StreamSpec(376, 20.0, True, "relay")])
             assert rep.arrived(376) and rep.changed == (376,)
             with link.subscribe({"RELAY_STATUS"}) as sub:
@@ -185,7 +192,9 @@ FAST = dict(boot_seconds=0.05, prearm_seconds=0.05)
 def test_embedded_ardupilot_flights_every_stage_switched_and_confirmed(name, seed):
     from mission import fly
 
-    r = fly(ROOT / "missions" / f"{name}.json", seed=seed, speedup=10, vehicle_options=FAST)
+    # the shipped roadmap at 10 m (tests/lowflight.py): its stages, a shorter climb and descent
+    r = fly(low_roadmap(ROOT / "missions" / f"{name}.json"), seed=seed, speedup=10,
+            vehicle_options=FAST)
     assert r.completed, r.message
     assert r.stages and all(d.confirmed for d in r.stages), [
         (d.stage, d.defend, d.confirmed, d.note) for d in r.stages]

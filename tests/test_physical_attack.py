@@ -29,6 +29,11 @@ from planner.errors import CommandError, MissionError
 from planner.roadmap import load_roadmap
 from planner.route import seed_streams, solve
 
+try:
+    from lowflight import low_roadmap
+except ImportError:  # pragma: no cover
+    from tests.lowflight import low_roadmap
+
 pytestmark = pytest.mark.timeout(90)
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -40,6 +45,13 @@ NORTH = 60.0
 @pytest.fixture(scope="module")
 def route():
     return solve(load_roadmap(SIMPLE))
+
+
+@pytest.fixture(scope="module")
+def low_route():
+    """The same route at 10 m (tests/lowflight.py): the same legs and attacks, flown after a
+    shorter climb and before a shorter descent."""
+    return solve(low_roadmap(SIMPLE))
 
 
 def first_edge(route, seed):
@@ -80,7 +92,7 @@ def check_glitch(result, north=NORTH):
     return on
 
 
-def test_embedded_flight_glitch_follows_the_attacks(route):
+def test_embedded_flight_glitch_follows_the_attacks(route, low_route):
     edge = first_edge(route, 1)           # seed 1: three attacked stages, then a detection
     rm = route.roadmap
     a, b = (pymap3d.geodetic2enu(float(rm.lat[rm.node_index(n)]), float(rm.lon[rm.node_index(n)]),
@@ -88,8 +100,9 @@ def test_embedded_flight_glitch_follows_the_attacks(route):
             for n in edge)
     length = math.hypot(b[0] - a[0], b[1] - a[1])
     north, east = (NORTH * (b[0] - a[0]) / length, -NORTH * (b[1] - a[1]) / length)  # across it
-    r = fly(SIMPLE, route=route, seed=1, speedup=5, attack_edge=edge, attack_policy="always",
-            physical_attack="gps-glitch", glitch_offset=(north, east), vehicle_options=FAST)
+    r = fly(low_route.roadmap, route=low_route, seed=1, speedup=5, attack_edge=edge,
+            attack_policy="always", physical_attack="gps-glitch", glitch_offset=(north, east),
+            vehicle_options=FAST)
     assert r.completed, r.message
     check_glitch(r, north)
     # the vehicle got the writes: its event log has them, ending at 0
@@ -111,13 +124,13 @@ def test_embedded_flight_glitch_follows_the_attacks(route):
     json.dumps(r.to_dict())
 
 
-def test_connect_gcs_side_attacker_and_glitch(route):
+def test_connect_gcs_side_attacker_and_glitch(route, low_route):
     rm = route.roadmap
     home = (float(rm.lat[rm.start]), float(rm.lon[rm.start]), float(rm.origin[2]))
     edge = first_edge(route, 2)
     with Vehicle("udpin:127.0.0.1:0", speedup=20, home=home, **FAST) as v:
-        r = fly(SIMPLE, route=route, seed=2, connect=v.connect_url, attack_edge=edge,
-                attack_policy="always", physical_attack="gps-glitch",
+        r = fly(low_route.roadmap, route=low_route, seed=2, connect=v.connect_url,
+                attack_edge=edge, attack_policy="always", physical_attack="gps-glitch",
                 glitch_offset=(NORTH, 0.0), timeout=60)
         params = v.params
     assert r.completed, r.message

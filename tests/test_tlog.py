@@ -28,8 +28,10 @@ from replay.tlog import check_tlog, convert_tlog, tlog_to_flight
 
 try:
     from lossproxy import LossProxy
+    from lowflight import low_roadmap
 except ImportError:  # pragma: no cover
     from tests.lossproxy import LossProxy
+    from tests.lowflight import low_roadmap
 
 os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil  # noqa: E402
@@ -190,7 +192,7 @@ def test_recording_of_the_tlog_matches_the_live_recording(flights, tmp_path):
 
 
 @pytest.mark.parametrize("speedup, cut", [(25, 1.2), (10, 2.5)])
-def test_link_loss_missed_and_late_stages(route, tmp_path, speedup, cut):
+def test_link_loss_missed_and_late_stages(tmp_path, speedup, cut):
     """A cut of the link at stage 2: the stages flown meanwhile are missed. Whether the scheduler
     notices the silence depends on whether it was waiting for an ACK all along; the rebuilt
     record must say the same as the live one either way."""
@@ -209,14 +211,15 @@ def test_link_loss_missed_and_late_stages(route, tmp_path, speedup, cut):
                 threading.Timer(cut, lambda: setattr(proxies[0], "cut", False)).start()
 
     tlog = tmp_path / "loss.tlog"
+    low = low_roadmap(SIMPLE)    # at 10 m (tests/lowflight.py): the same stages, a shorter climb
     try:
-        live = fly(SIMPLE, route=route, seed=1, speedup=speedup, via=via, observer=CutAtStage2(),
-                   silence=0.5, tlog=tlog, vehicle_options=FAST)
+        live = fly(low, route=planner.solve(low), seed=1, speedup=speedup, via=via,
+                   observer=CutAtStage2(), silence=0.5, tlog=tlog, vehicle_options=FAST)
     finally:
         for p in proxies:
             p.close()
     assert live.missed, "the cut produced no missed stage"
-    rebuilt = tlog_to_flight(tlog, SIMPLE, silence=0.5)
+    rebuilt = tlog_to_flight(tlog, low, silence=0.5)
     assert_same_flight(live, rebuilt, str(tlog))
     assert len(rebuilt.link_losses) == len(live.link_losses)
     for (a, b), (c, d) in zip(live.link_losses, rebuilt.link_losses):

@@ -43,9 +43,11 @@ from replay.tlog import convert_tlog, tlog_to_flight
 from replay.tlog_outputs import OutputTrack, own_gcs, switch_value
 
 try:
+    from lowflight import low_roadmap
     from test_flight_recorder import rows
     from test_tlog import Script, output_reports
 except ImportError:  # pragma: no cover
+    from tests.lowflight import low_roadmap
     from tests.test_flight_recorder import rows
     from tests.test_tlog import Script, output_reports
 
@@ -445,7 +447,7 @@ class SecondStation:
         self.sent.append((t, bytes(msg.get_msgbuf())))
 
 
-def test_second_station_switches_the_relay_in_flight(route, tmp_path):
+def test_second_station_switches_the_relay_in_flight(tmp_path):
     """(a) Another station switches the relay on during an undefended stage of a real flight:
     the rebuilt stages' defended state and costs follow the vehicle's actuator log, from the
     merged log (the other station's command with its ACK, and the RELAY_STATUS reports), from
@@ -453,10 +455,12 @@ def test_second_station_switches_the_relay_in_flight(route, tmp_path):
     neither, the rebuild is the live record (the ACK to 254/1 is not ours)."""
     from mission import fly
 
+    low = low_roadmap(SIMPLE)    # at 10 m (tests/lowflight.py): the same stages, a shorter climb
+    route = planner.solve(low)
     st = SecondStation()
     main = tmp_path / "main.tlog"
     try:
-        live = fly(SIMPLE, route=route, seed=4, speedup=10, tlog=main, via=st.via, observer=st,
+        live = fly(low, route=route, seed=4, speedup=10, tlog=main, via=st.via, observer=st,
                    attack_policy="never", vehicle_options=FAST)
         assert st.done.wait(5.0)
     finally:
@@ -476,7 +480,7 @@ def test_second_station_switches_the_relay_in_flight(route, tmp_path):
     for name, path in (("merged", merged),
                        ("command", without_reports(merged, tmp_path / "command.tlog")),
                        ("reports", main)):
-        r = tlog_to_flight(path, SIMPLE, route=route)
+        r = tlog_to_flight(path, low, route=route)
         assert [d.seq for d in r.stages] == seqs, name
         assert {d.seq: d.defend for d in r.stages} == truth, name
         assert [d.cost for d in r.stages] == pytest.approx(want_costs), name
@@ -492,11 +496,11 @@ def test_second_station_switches_the_relay_in_flight(route, tmp_path):
         else:
             assert [(e.seq, e.text) for e in ext] == \
                 [(st.stage, f"{ON} from 254/1 {OK}: countermeasure on")], name
-    bare = tlog_to_flight(without_reports(main, tmp_path / "bare.tlog"), SIMPLE, route=route)
+    bare = tlog_to_flight(without_reports(main, tmp_path / "bare.tlog"), low, route=route)
     key = lambda f: [(d.seq, d.defend, d.command, d.ack, d.release, d.cost) for d in f.stages]
     assert key(bare) == key(live) and bare.cost == pytest.approx(live.cost)
     # the rebuilt recording logs the other station's switch among its events
-    conv = convert_tlog(merged, tmp_path / "merged.rrd", SIMPLE, route=route)
+    conv = convert_tlog(merged, tmp_path / "merged.rrd", low, route=route)
     texts = [x["text"][0] for x in rows(conv.rrd, ent.EVENTS)]
     assert [t for t in texts if t.startswith("EXTERNAL_SWITCH")] == [
         t for t in texts if t.endswith(f": {ON} from 254/1 {OK}: countermeasure on")]

@@ -55,6 +55,7 @@ import os
 os.environ["MAVLINK20"] = "1"
 
 import time
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
@@ -237,6 +238,7 @@ def vehicle_epoch(v: Vehicle, samples: int = 40) -> float:
     return best
 
 
+@lru_cache(maxsize=None)
 def px4_actuator_commands() -> tuple[list, list]:
     """The flight's DO_SET_ACTUATOR commands and the real vehicle's (command, result) for them."""
     msgs = read("px4-sih-simple-flight.tlog")
@@ -256,10 +258,30 @@ class Compared:
     ready_at: float         # transcript time at which the embedded vehicle may arm
 
 
-@lru_cache(maxsize=None)
+_REPLAYS: dict[Case, Future] = {}
+
+
 def compared(case: Case) -> Compared:
-    """Replay ``case`` (once per session) and put it next to its recording."""
-    msgs = read(case.log)
+    """``case`` replayed (once per session) next to its recording.
+
+    The first call starts every case's replay at once, each on its own thread with its own
+    vehicle and ground station: a replay is paced by the recorded clock and mostly waits (for
+    the vehicle's boot timeline to reach the log's, and between the recorded messages; about
+    15 % of one core for the three), so together they take as long as the longest one instead
+    of the sum. Each keeps its own recorded pacing and JITTER; none shares anything with another.
+    """
+    if not _REPLAYS:
+        logs = {c: read(c.log) for c in CASES}      # parsed first: no replay waits for a parse
+        px4_actuator_commands()
+        pool = ThreadPoolExecutor(max_workers=len(CASES), thread_name_prefix="replay")
+        _REPLAYS.update({c: pool.submit(replay_case, c, logs[c]) for c in CASES})
+        pool.shutdown(wait=False)
+    return _REPLAYS[case].result()
+
+
+def replay_case(case: Case, msgs: list) -> Compared:
+    """Replay ``case`` (its log read: ``msgs``) against a new embedded vehicle and put it next
+    to its recording."""
     gcs = src(msgs, 255, 0.0, case.window)
     clock0, home = vehicle_clock(msgs, case.speedup), home_of(msgs)
     v = Vehicle("udpin:127.0.0.1:0", autopilot=case.autopilot, speedup=case.speedup,

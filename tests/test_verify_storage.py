@@ -24,7 +24,7 @@ from pymavlink import mavutil
 
 import mission.link.storage as storage
 from mission.link.items import MissionItem
-from mission.link.connection import open_link
+from mission.flight.session import open_vehicle_link
 from mission.link.results import MissionResult
 from mission.link.storage import stored_form
 from mission.link.mission_transfer import compare_items, download, message_to_item, upload
@@ -211,11 +211,17 @@ def test_unchanged_readback_is_accepted_and_generic_keeps_its_tolerance():
 
 
 # ------------------------------------------------------------------ the embedded vehicle vs the real one
+def open_embedded(v: Vehicle):
+    """The link to the embedded vehicle as ``fly`` opens it: a HEARTBEAT asked for at once
+    (MAV_CMD_REQUEST_MESSAGE) instead of waiting up to 1 s for the vehicle's next one."""
+    return open_vehicle_link(v.connect_url, None, None, poke=True, timeout=5.0)
+
+
 def vehicle_readback(autopilot: str, items, home, **kw):
     v = Vehicle("udpin:127.0.0.1:0", autopilot=autopilot, home=home, boot_seconds=0.05, prearm_seconds=0.05,
                 **kw).start()
     try:
-        with open_link(v.connect_url, heartbeat_timeout=5) as link:
+        with open_embedded(v) as link:
             res = upload(link, items, verify=True, progress=False)
             got = download(link, progress=False)
             again = upload(link, items, verify=True, progress=False)
@@ -314,7 +320,7 @@ def test_px4_legacy_download_reads_float_frames_and_leaves_int_mode():
     items = [item(22, (0, 0, 0, NAN), seq=0, z=20), item(16, (0, 0, 0, NAN), seq=1)]
     v = Vehicle("udpin:127.0.0.1:0", autopilot="px4", boot_seconds=0.05, prearm_seconds=0.05).start()
     try:
-        with open_link(v.connect_url, heartbeat_timeout=5) as link:
+        with open_embedded(v) as link:
             assert upload(link, items, progress=False).legacy_requests == 1
             with link.subscribe({"MISSION_ITEM", "MISSION_COUNT"}) as sub:
                 link.send(link.mav.mission_request_list_encode(1, 1, 0))

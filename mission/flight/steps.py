@@ -182,6 +182,9 @@ class Sortie:
         # a measured detection: the attacker counts the detector's, not the vehicle's
         self.fa.bind(self.vehicle) if self.cm.booked else self.fa.bind_reports(self.cm.detected_seqs)
         self.vehicle.start()
+        # out of MAV_STATE_BOOT first (a mission sent while booting is refused NO_SPACE): the
+        # mavsdk backend uploads before any pymavlink link waits for it
+        self.vehicle.wait(lambda st: st.system_status >= 3, 30.0)
         via = o.link.via
         self.url = via(self.vehicle) if via is not None else self.vehicle.connect_url
         self.mavsdk_url = self.vehicle.mavsdk_url if via is None else self.url
