@@ -56,6 +56,17 @@ def max_flow(n: int, tail: np.ndarray, head: np.ndarray, forward: np.ndarray, ba
     if m == 0 or source == sink:
         return 0.0, pushed
     tail, head = np.asarray(tail, np.int64), np.asarray(head, np.int64)
+    forward, backward = np.asarray(forward, float), np.asarray(backward, float)
+    # only arcs on a source-sink path of the residual network can carry flow: the rest is
+    # left out before any work (often most of an admissible network)
+    frm0, to0 = np.r_[tail, head], np.r_[head, tail]
+    useful = _on_paths(n, frm0, to0, np.r_[forward, backward] > eps, source, sink)
+    keep = np.flatnonzero(useful[:m] | useful[m:])
+    if keep.size < m:
+        value, sub = max_flow(n, tail[keep], head[keep], forward[keep], backward[keep], source,
+                              sink, eps) if keep.size else (0.0, np.zeros(0))
+        pushed[keep] = sub
+        return value, pushed
     # residual edges: 2i forward along arc i, 2i + 1 backward; grouped by node pair
     frm = np.empty(2 * m, np.int64)
     to = np.empty(2 * m, np.int64)
@@ -107,6 +118,20 @@ def max_flow(n: int, tail: np.ndarray, head: np.ndarray, forward: np.ndarray, ba
                            fallback=float(np.count_nonzero(units)) / scale)
     pushed = (res[1::2] - np.asarray(backward, float))
     return value, pushed
+
+
+def _on_paths(n: int, frm: np.ndarray, to: np.ndarray, usable: np.ndarray, source: int,
+              sink: int) -> np.ndarray:
+    """The residual edges on some source-sink path (tail reachable from the source, head
+    reaching the sink): no other edge can carry flow, now or after any augmentation (the
+    reverse of an edge on such a path joins two nodes already on one)."""
+    k = np.flatnonzero(usable)
+    g = sp.csr_array((np.ones(k.size), (frm[k], to[k])), shape=(n, n))
+    fwd = np.zeros(n, dtype=bool)
+    fwd[csgraph.breadth_first_order(g, source, return_predecessors=False)] = True
+    back = np.zeros(n, dtype=bool)
+    back[csgraph.breadth_first_order(g.T.tocsr(), sink, return_predecessors=False)] = True
+    return fwd[frm] & back[to]
 
 
 def _cut_bound(n: int, frm: np.ndarray, to: np.ndarray, res: np.ndarray, source: int, sink: int,
