@@ -298,9 +298,9 @@ def test_cli_fly_json_and_tlog(tmp_path):
 
 def test_cli_fly_ctrl_c_switches_off_and_exits_130(tmp_path):
     tlog = tmp_path / "i.tlog"
-    low = write_low(SIMPLE, tmp_path)  # at 10 m (tests/lowflight.py): a 0.3 s climb at x10
+    low = write_low(SIMPLE, tmp_path)  # at 10 m (tests/lowflight.py): a 0.15 s climb at x20
     p = subprocess.Popen([sys.executable, "-m", "mission.cli", "fly", str(low), "--seed", "3",
-                          "--speedup", "10", "--tlog", str(tlog)], cwd=ROOT, stdout=subprocess.PIPE,
+                          "--speedup", "20", "--tlog", str(tlog)], cwd=ROOT, stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True, preexec_fn=_ctrl_c_default)
     try:
         deadline = time.monotonic() + 30

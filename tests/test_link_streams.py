@@ -193,7 +193,7 @@ def test_embedded_ardupilot_flights_every_stage_switched_and_confirmed(name, see
     from mission import fly
 
     # the shipped roadmap at 10 m (tests/lowflight.py): its stages, a shorter climb and descent
-    r = fly(low_roadmap(ROOT / "missions" / f"{name}.json"), seed=seed, speedup=10,
+    r = fly(low_roadmap(ROOT / "missions" / f"{name}.json"), seed=seed, speedup=15,
             vehicle_options=FAST)
     assert r.completed, r.message
     assert r.stages and all(d.confirmed for d in r.stages), [
