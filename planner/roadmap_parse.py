@@ -238,8 +238,9 @@ def _edges(value, ids, index, geo, directed, top, stage_length, path):
     m, n = len(edges), len(ids)
     ends = []
     for end in ("from", "to"):
-        vals = id_column(edges, end, "edges", path) if edges else []
-        idx = index.lookup(vals)
+        kinds: list = []
+        vals = id_column(edges, end, "edges", path, kinds) if edges else []
+        idx = index.lookup(vals, kinds[0] if kinds else None)
         if (idx < 0).any():
             i = int(np.flatnonzero(idx < 0)[0])
             raise RoadmapError(f"unknown node {fmt(vals[i])}", path=path, field=f"edges[{i}].{end}")

@@ -94,10 +94,12 @@ class RecordTable:
     def keys(self) -> set:
         """The JSON keys that some record has."""
         if self._keys is None:
-            unset = self._unset
-            n = len(self.rows)
+            unset, rows = self._unset, self.rows
+            n = len(rows)
+            first = rows[0] if rows else None      # present there: no scan of the column
             self._keys = {k for k, a in self._names.items()
-                          if list(map(attrgetter(a), self.rows)).count(unset) < n}
+                          if first is not None and getattr(first, a) is not unset
+                          or list(map(attrgetter(a), rows)).count(unset) < n}
         return self._keys
 
 
@@ -123,10 +125,11 @@ class IdLookup:
     def __len__(self) -> int:
         return len(self.index)
 
-    def lookup(self, vals: list) -> np.ndarray:
-        """Indices of ``vals`` (str/int ids), -1 where unknown."""
+    def lookup(self, vals: list, kinds: set | None = None) -> np.ndarray:
+        """Indices of ``vals`` (str/int ids; ``kinds`` their types if known), -1 where unknown."""
         n = len(self.ids)
-        if (self.first is not None or self.sorted is not None) and set(map(type, vals)) <= {int}:
+        if (self.first is not None or self.sorted is not None) and \
+                (set(map(type, vals)) if kinds is None else kinds) <= {int}:
             try:
                 arr = np.array(vals, dtype=np.int64)
             except OverflowError:
@@ -303,10 +306,14 @@ def int_column(records: list, key: str, table: str, path: str | None, *, maximum
     return arr, present
 
 
-def id_column(records: list, key: str, table: str, path: str | None) -> list:
-    """Node-id column: every record must have ``key`` and it must be a string or an integer."""
+def id_column(records: list, key: str, table: str, path: str | None, kinds: list | None = None) -> list:
+    """Node-id column: every record must have ``key`` and it must be a string or an integer
+    (``kinds``, when given, receives the set of types found)."""
     vals = column_values(records, key)
-    if not set(map(type, vals)) <= {str, int}:
+    found = set(map(type, vals))
+    if kinds is not None:
+        kinds.append(found)
+    if not found <= {str, int}:
         i = next(i for i, v in enumerate(vals) if type(v) not in (str, int))
         if vals[i] is None and not has_key(records, i, key):
             raise RoadmapError("missing", path=path, field=f"{table}[{i}].{key}")
