@@ -11,7 +11,8 @@ scipy's ``maximum_flow`` (Dinic, compiled) takes int32 capacities, so the capaci
 to integers and rounded down (the flow stays feasible); the flow that rounding left out is at
 most one unit per arc, and is sent by the next rounds at a finer scale (capacities above that
 bound are capped at it: a maximum flow that small never needs more on one arc) until no unit
-is left, i.e. what remains is below ``eps`` x the number of arcs.
+is left, i.e. what remains is below ``eps`` x the number of arcs. Small networks (the paper's
+roadmaps) use a plain float Dinic in Python instead, so a small plan never imports scipy.
 
 References
 ----------
@@ -34,17 +35,23 @@ __all__ = ["max_flow", "unlimited_path"]
 #: needs more than the bound on its value)
 _UNITS = float(2 ** 30)
 _ROUNDS = 8
+#: networks with at most this many arcs use the pure-Python Dinic (no scipy import, as
+#: :data:`planner.shortest_path.SMALL_NNZ` for Dijkstra)
+SMALL_ARCS = 400
 
 
 def max_flow(n: int, tail: np.ndarray, head: np.ndarray, forward: np.ndarray, backward: np.ndarray,
-             source: int, sink: int, eps: float = 0.0) -> tuple[float, np.ndarray]:
+             source: int, sink: int, eps: float = 0.0, *, engine: str = "auto"
+             ) -> tuple[float, np.ndarray]:
     """Maximum ``source``-``sink`` flow through arcs ``tail[i] -> head[i]`` that can carry
     ``forward[i]`` more units (``inf`` allowed) and ``backward[i]`` units back (their current
     flow); what is left unsent is below ``eps`` per arc.
 
     Returns ``(value, pushed)``: the flow sent and, per arc, the net amount it sent forward
     (negative: sent back). The network must have no source-sink path of unlimited capacity
-    (:func:`unlimited_path`; the value would be infinite).
+    (:func:`unlimited_path`; the value would be infinite). ``engine``: "scipy" (the rescaled
+    Dinic), "python" (exact floats, pure Python) or "auto" (Python up to :data:`SMALL_ARCS`
+    arcs: a small roadmap never imports scipy).
 
     References
     ----------
@@ -57,6 +64,8 @@ def max_flow(n: int, tail: np.ndarray, head: np.ndarray, forward: np.ndarray, ba
         return 0.0, pushed
     tail, head = np.asarray(tail, np.int64), np.asarray(head, np.int64)
     forward, backward = np.asarray(forward, float), np.asarray(backward, float)
+    if engine == "python" or engine == "auto" and m <= SMALL_ARCS:
+        return _dinic(n, tail, head, forward, backward, source, sink, eps)
     # only arcs on a source-sink path of the residual network can carry flow: the rest is
     # left out before any work (often most of an admissible network)
     frm0, to0 = np.r_[tail, head], np.r_[head, tail]
@@ -64,7 +73,7 @@ def max_flow(n: int, tail: np.ndarray, head: np.ndarray, forward: np.ndarray, ba
     keep = np.flatnonzero(useful[:m] | useful[m:])
     if keep.size < m:
         value, sub = max_flow(n, tail[keep], head[keep], forward[keep], backward[keep], source,
-                              sink, eps) if keep.size else (0.0, np.zeros(0))
+                              sink, eps, engine=engine) if keep.size else (0.0, np.zeros(0))
         pushed[keep] = sub
         return value, pushed
     # residual edges: 2i forward along arc i, 2i + 1 backward; grouped by node pair
@@ -179,3 +188,88 @@ def unlimited_path(n: int, tail: np.ndarray, head: np.ndarray, forward: np.ndarr
                 seen[y], via[y] = True, i
                 queue.append(y)
     return None
+
+
+def _dinic(n: int, tail: np.ndarray, head: np.ndarray, forward: np.ndarray, backward: np.ndarray,
+             source: int, sink: int, eps: float = 0.0) -> tuple[float, np.ndarray]:
+    """:func:`max_flow` on floats in pure Python (small networks: no scipy import): Dinic's
+    BFS levels, then blocking flows by depth-first search with current-arc pointers, until the
+    sink is unreachable (Ahuja, Magnanti, Orlin, Sec. 7.4)."""
+    m = int(np.size(tail))
+    if m == 0 or source == sink:
+        return 0.0, np.zeros(m)
+    # residual edges: 2i forward along arc i, 2i + 1 backward; the reverse of edge e is e ^ 1
+    frm = np.empty(2 * m, dtype=np.int64)
+    to = np.empty(2 * m, dtype=np.int64)
+    frm[0::2], frm[1::2] = tail, head
+    to[0::2], to[1::2] = head, tail
+    res0 = np.empty(2 * m)
+    res0[0::2], res0[1::2] = forward, backward
+    order = np.argsort(frm, kind="stable")
+    start = np.searchsorted(frm[order], np.arange(n + 1)).tolist()
+    adj, to_l, res = order.tolist(), to.tolist(), res0.tolist()
+    value = 0.0
+    while True:
+        level = _levels(n, start, adj, to_l, res, source, sink, eps)
+        if level[sink] < 0:
+            break
+        value += _blocking_flow(start, adj, to_l, res, level, source, sink, eps)
+    r = np.asarray(res)
+    return value, r[1::2] - res0[1::2]
+
+
+def _levels(n: int, start: list, adj: list, to: list, res: list, s: int, t: int,
+            eps: float) -> list:
+    """BFS distance (in arcs) from ``s`` over residual edges above ``eps``; -1 unreached."""
+    level = [-1] * n
+    level[s] = 0
+    queue = deque([s])
+    while queue:
+        x = queue.popleft()
+        if x == t:
+            break
+        lx = level[x] + 1
+        for k in range(start[x], start[x + 1]):
+            e = adj[k]
+            y = to[e]
+            if level[y] < 0 and res[e] > eps:
+                level[y] = lx
+                queue.append(y)
+    return level
+
+
+def _blocking_flow(start: list, adj: list, to: list, res: list, level: list, s: int, t: int,
+                   eps: float) -> float:
+    """Augment along level-increasing paths until none is left (one Dinic phase)."""
+    ptr = start[:-1].copy()
+    sent = 0.0
+    path: list[int] = []
+    x = s
+    while True:
+        if x == t:
+            b = min(res[e] for e in path)
+            for e in path:
+                res[e] -= b
+                res[e ^ 1] += b
+            sent += b
+            path.clear()
+            x = s
+            continue
+        end, k, lx = start[x + 1], ptr[x], level[x] + 1
+        while k < end:
+            e = adj[k]
+            if res[e] > eps and level[to[e]] == lx:
+                break
+            k += 1
+        ptr[x] = k
+        if k < end:
+            e = adj[k]
+            path.append(e)
+            x = to[e]
+            continue
+        if x == s:                         # the source is stuck: the phase is over
+            return sent
+        level[x] = -1                      # a dead end: never enter it again in this phase
+        e = path.pop()
+        x = to[e ^ 1]
+        ptr[x] += 1

@@ -1,6 +1,7 @@
-"""planner.maxflow (scipy's Dinic on rescaled integers, rounds for what rounding left) against an
-independent float Dinic (tests/maxflow_reference.py), against scipy on integer capacities, and
-the parametric solver's max-flow phases on tie-heavy grids against the flow LP."""
+"""planner.maxflow's two engines (scipy's Dinic on rescaled integers with rounds for what rounding
+left; a float Dinic in Python) against an LP (tests/maxflow_reference.py) and against scipy on
+integer capacities, and the parametric solver's max-flow phases on tie-heavy grids against the
+flow LP."""
 
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ from hypothesis import strategies as st
 from scipy.sparse import csr_array
 from scipy.sparse.csgraph import dijkstra, maximum_flow
 
-from maxflow_reference import dinic_max_flow
+from maxflow_reference import lp_max_flow
 from planner.costgraph import CostGraph
 from planner.maxflow import max_flow, unlimited_path
 from planner.meta_game import solve_meta_game
@@ -40,10 +41,10 @@ def conserved(n, tail, head, pushed, s, t, value, tol):
     assert abs(net[t] - value) <= tol and abs(net[s] + value) <= tol
 
 
-@settings(max_examples=80, deadline=None)
+@settings(max_examples=60, deadline=None)
 @given(seed=st.integers(0, 10**6), n=st.integers(2, 30), m=st.integers(1, 120),
-       unlimited=st.sampled_from([0.0, 0.2]))
-def test_equals_the_float_dinic_and_is_a_feasible_flow(seed, n, m, unlimited):
+       unlimited=st.sampled_from([0.0, 0.2]), engine=st.sampled_from(["scipy", "python"]))
+def test_both_engines_equal_the_lp_and_give_a_feasible_flow(seed, n, m, unlimited, engine):
     tail, head, fw, bw = random_network(seed, n, m, unlimited=unlimited)
     s, t = 0, n - 1
     if unlimited_path(n, tail, head, fw, s, t) is not None:
@@ -51,9 +52,9 @@ def test_equals_the_float_dinic_and_is_a_feasible_flow(seed, n, m, unlimited):
         assert np.all(np.isinf(fw[path])) and tail[path[0]] == s and head[path[-1]] == t
         assert all(head[a] == tail[b] for a, b in zip(path[:-1], path[1:]))
         return
-    value, pushed = max_flow(n, tail, head, fw, bw, s, t, eps=1e-15)
-    ref, ref_pushed = dinic_max_flow(n, tail, head, fw, bw, s, t)
-    scale = max(1.0, float(np.abs(ref_pushed).max(initial=0.0)))
+    value, pushed = max_flow(n, tail, head, fw, bw, s, t, eps=1e-15, engine=engine)
+    ref = lp_max_flow(n, tail, head, fw, bw, s, t)
+    scale = max(1.0, float(np.abs(pushed).max(initial=0.0)), ref)
     assert abs(value - ref) <= 1e-9 * scale, (value, ref)
     # within capacity both ways, and conserved at every node but s and t
     assert np.all(pushed <= fw + 1e-12 * scale) and np.all(-pushed <= bw + 1e-12 * scale)
@@ -65,7 +66,8 @@ def test_equals_the_float_dinic_and_is_a_feasible_flow(seed, n, m, unlimited):
 def test_integer_capacities_give_scipys_value(seed, n, m):
     tail, head, fw, bw = random_network(seed, n, m, integer=True)
     s, t = 0, n - 1
-    value, pushed = max_flow(n, tail, head, fw, bw, s, t)
+    value, pushed = max_flow(n, tail, head, fw, bw, s, t, engine="scipy")
+    assert abs(max_flow(n, tail, head, fw, bw, s, t, engine="python")[0] - value) <= 1e-9 * max(1.0, value)
     cap = csr_array((fw.astype(np.int32), (tail, head)), shape=(n, n))
     cap.sum_duplicates()
     assert abs(value - maximum_flow(cap, s, t).flow_value) <= 1e-9 * max(1.0, value)

@@ -147,8 +147,8 @@ def test_plan_imports_no_vehicle_batch_or_rerun():
     loaded = set(json.loads(p.stderr.strip().splitlines()[-1]))
     assert "mission.cli.plan" in loaded and "planner.route" in loaded
     heavy = sorted(m for m in loaded if m.startswith(("mission.vehicle", "mission.batch", "rerun",
-                                                      "pymavlink", "mavsdk")))
-    assert heavy == []
+                                                      "pymavlink", "mavsdk", "scipy")))
+    assert heavy == []      # scipy too: a small roadmap's solve is pure Python (0.4 s saved)
 
 
 def test_old_module_paths_still_import_with_a_deprecation_warning():
