@@ -46,6 +46,7 @@ class Gcs:
 
     def __init__(self, url: str, key: bytes | None = None, sysid: int = 255):
         self.c = mavutil.mavlink_connection(url, source_system=sysid, source_component=190)
+        self.texts: list = []   # STATUSTEXTs that came while waiting for something else
         if key is not None:
             self.c.setup_signing(key, sign_outgoing=True)
         self.heartbeat()
@@ -54,11 +55,20 @@ class Gcs:
         self.c.mav.heartbeat_send(6, 8, 0, 0, 0)
 
     def recv(self, types, timeout: float = 2.0, cond=None):
+        """The next message of ``types`` (meeting ``cond``); a STATUSTEXT passed on the way is
+        kept for :func:`statustexts` (a vehicle often says why right next to its ACK)."""
+        want = {types} if isinstance(types, str) else (set(types) if types is not None else None)
         end = time.monotonic() + timeout
         while (left := end - time.monotonic()) > 0:
-            m = self.c.recv_match(type=types, blocking=True, timeout=left)
-            if m is not None and (cond is None or cond(m)):
-                return m
+            m = self.c.recv_match(blocking=True, timeout=left)
+            if m is None:
+                continue
+            t = m.get_type()
+            if want is None or t in want:
+                if cond is None or cond(m):
+                    return m
+            elif t == "STATUSTEXT":
+                self.texts.append(m)
         return None
 
     def command(self, cmd: int, *params: float, timeout: float = 2.0):
@@ -116,9 +126,10 @@ def statustexts(g: Gcs, seconds: float) -> list[tuple[int, str]]:
     """(severity, text) of the STATUSTEXTs received for ``seconds``, chunks (MAVLink 2 ``id`` /
     ``chunk_seq``, a text is complete at a chunk shorter than 50 characters) reassembled."""
     out, parts = [], {}
+    kept, g.texts = list(getattr(g, "texts", ())), []
     end = time.monotonic() + seconds
-    while (left := end - time.monotonic()) > 0:
-        m = g.c.recv_match(type="STATUSTEXT", blocking=True, timeout=left)
+    while kept or (left := end - time.monotonic()) > 0:
+        m = kept.pop(0) if kept else g.c.recv_match(type="STATUSTEXT", blocking=True, timeout=left)
         if m is None:
             continue
         if not m.id:

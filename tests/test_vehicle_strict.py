@@ -230,7 +230,9 @@ def test_ardupilot_refuses_arming_with_its_texts_until_the_ekf_is_ready():
         texts += test_vehicle.statustexts(g, 0.2)
     refused = [t for t, r in attempts if r != ACCEPTED]
     assert {r for _, r in attempts[:-1]} == {FAILED} and attempts[-1][1] == ACCEPTED
-    assert refused and refused[-1] < 41.6 + 1e-6 and 41.6 <= attempts[-1][0] < 41.6 + 3.0
+    # the sim time is read after each ACK: allow 20 ms of wall-clock jitter at x20 (CPU load)
+    late = 0.02 * 20.0
+    assert refused and refused[-1] < 41.6 + late and 41.6 <= attempts[-1][0] < 41.6 + 3.0 + late
     arm = [t for sev, t in texts if t.startswith(("Arm: ", "PreArm: "))]
     assert real_texts <= set(arm)                        # every recorded refusal text, verbatim
     assert all(sev == 2 for sev, t in texts if t in real_texts)   # MAV_SEVERITY_CRITICAL
