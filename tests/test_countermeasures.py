@@ -222,7 +222,8 @@ def test_crosscheck_detects_after_the_dwell_and_switches_the_source(crosscheck_f
     assert detected and r.detections == len(detected)
     for d in detected:                  # measured: the dwell, not at once
         assert d.defend and d.attack
-        assert 0.9 * DEFAULT_DWELL <= d.detection_latency <= DEFAULT_DWELL + 1.0, d
+        # the dwell, less 20 ms of wall-clock jitter at x10 in the stamps it is measured from
+        assert DEFAULT_DWELL - 0.02 * 10 <= d.detection_latency <= DEFAULT_DWELL + 1.0, d
         assert d.attack_start < d.detected_at <= d.attack_end + 1e-9
     for d in r.stages:                  # an attacked stage without defence is never detected
         if d.attack and not d.defend:
