@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import os
+
 from planner.errors import SecureRouteError
 
-__all__ = ["ReplayError"]
+__all__ = ["ReplayError", "read_file_start"]
 
 
 class ReplayError(SecureRouteError):
@@ -15,3 +17,23 @@ class ReplayError(SecureRouteError):
     """
 
     exit_code = 2
+
+
+def read_file_start(path: str | os.PathLike, what: str, size: int = -1, *,
+                    dir_what: str | None = None) -> tuple[str, bytes]:
+    """``(path, its first size bytes)`` (all with -1) of a file that must exist, be a file, be
+    readable and not be empty; else a one-line ReplayError naming it and ``what`` it should be
+    ("a rerun recording", "a MAVLink telemetry log"; ``dir_what`` in the directory case)."""
+    p = os.fspath(path)
+    if not os.path.exists(p):
+        raise ReplayError(f"{p}: no such file")
+    if os.path.isdir(p):
+        raise ReplayError(f"{p}: is a directory, not {dir_what or what}")
+    try:
+        with open(p, "rb") as fh:
+            data = fh.read(size)
+    except OSError as exc:
+        raise ReplayError(f"{p}: cannot read: {exc.strerror}") from None
+    if not data:
+        raise ReplayError(f"{p}: empty file, not {what}")
+    return p, data

@@ -21,7 +21,7 @@ from collections.abc import Iterator
 
 import numpy as np
 
-from .errors import ReplayError
+from .errors import ReplayError, read_file_start
 
 __all__ = ["iter_chunks"]
 
@@ -46,18 +46,7 @@ def _reason(path: str, exc: BaseException) -> str:
 
 def _precheck(path: str | os.PathLike) -> str:
     """The path, if it names a readable file that starts like a rerun recording."""
-    p = os.fspath(path)
-    if not os.path.exists(p):
-        raise ReplayError(f"{p}: no such file")
-    if os.path.isdir(p):
-        raise ReplayError(f"{p}: is a directory, not a rerun recording")
-    try:
-        with open(p, "rb") as fh:
-            magic = fh.read(4)
-    except OSError as exc:
-        raise ReplayError(f"{p}: cannot read: {exc.strerror}") from None
-    if not magic:
-        raise ReplayError(f"{p}: empty file, not a rerun recording")
+    p, magic = read_file_start(path, "a rerun recording", 4)
     if not magic.startswith(b"RRF"):
         raise ReplayError(f"{p}: not a rerun recording (no RRF header; starts with {magic!r})")
     return p

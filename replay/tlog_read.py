@@ -23,7 +23,7 @@ import numpy as np
 
 from mission.link.items import MissionItem
 
-from .errors import ReplayError
+from .errors import ReplayError, read_file_start
 
 __all__ = ["check_tlog", "read_messages", "is_rrd", "mission_item", "find_vehicle", "KEEP"]
 
@@ -74,18 +74,7 @@ def check_tlog(path: str | os.PathLike) -> int:
         Missing, empty, not a telemetry log, cut short (truncated) or damaged (one line, with
         the byte offset).
     """
-    p = os.fspath(path)
-    if not os.path.exists(p):
-        raise ReplayError(f"{p}: no such file")
-    if os.path.isdir(p):
-        raise ReplayError(f"{p}: is a directory, not a telemetry log")
-    try:
-        with open(p, "rb") as fh:
-            data = fh.read()
-    except OSError as exc:
-        raise ReplayError(f"{p}: cannot read: {exc.strerror}") from None
-    if not data:
-        raise ReplayError(f"{p}: empty file, not a MAVLink telemetry log")
+    p, data = read_file_start(path, "a MAVLink telemetry log", dir_what="a telemetry log")
     off = n = 0
     size = len(data)
     starts: list[int] = []
