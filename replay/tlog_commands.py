@@ -14,6 +14,7 @@ import math
 from dataclasses import replace
 from typing import Any
 
+from mission.flight.progress import nominal_give_up
 from mission.flight.records import FlightEvent
 
 from .tlog_mission import SWITCH_COMMANDS, Command, ack_name
@@ -37,7 +38,8 @@ class CommandBook:
         if c is not None and c.ack is None and new.key == c.key and \
                 int(getattr(msg, "confirmation", 0)) > 0:
             c.sends += 1                           # a retry of the command being waited for
-            c.last, self.wait_until = t, t + (t - c.t) / (c.sends - 1)
+            c.last = t
+            self.wait_until = nominal_give_up(c.t, t, c.sends, self.cmd_timeout)
             return
         if c is not None or self.wait_idx is None:
             self._end_wait(t)
@@ -49,7 +51,8 @@ class CommandBook:
         elif idx is not None and self.live:
             role = "release" if self.decisions[idx].release is None else "other"
         new.role, new.idx = role, idx
-        self.cmd, self.wait_idx, self.wait_until = new, None, t + self.cmd_timeout
+        self.cmd, self.wait_idx = new, None
+        self.wait_until = nominal_give_up(t, t, 1, self.cmd_timeout)
         if self.backlog is None:
             self.backlog, self.wait_start = [], t
 
@@ -58,8 +61,7 @@ class CommandBook:
         if c is None or c.ack is not None or int(msg.command) != c.command:
             return
         if int(msg.result) == _IN_PROGRESS:          # the scheduler waits 4 timeouts more
-            step = (c.last - c.t) / (c.sends - 1) if c.sends > 1 else self.cmd_timeout
-            self.wait_until = t + 4 * step
+            self.wait_until = nominal_give_up(c.t, c.last, c.sends, self.cmd_timeout, t)
             return
         c.ack, c.seconds = ack_name(int(msg.result)), t - c.t
         self._end_wait(t)

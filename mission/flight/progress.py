@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
-__all__ = ["ScheduleOutcome", "ProgressRules", "noticed_silence", "MISSION_COMPLETE"]
+__all__ = ["ScheduleOutcome", "ProgressRules", "noticed_silence", "nominal_give_up", "MISSION_COMPLETE"]
 
 
 @dataclass(frozen=True)
@@ -47,6 +47,16 @@ def noticed_silence(last: float | None, now: float, silence: float, free_since: 
         return None
     tau = max(last + silence, free_since)
     return tau if tau < (wait_since if wait_since is not None else now) else None
+
+
+def nominal_give_up(first: float, last: float, sends: int, timeout: float,
+                    in_progress_at: float | None = None) -> float:
+    """When an ACK wait ends without an ACK, on the .tlog's clock, from the send stamps alone:
+    one re-send spacing after the last of ``sends`` sends (``timeout`` while there is one), or 4
+    spacings after an IN_PROGRESS answer at ``in_progress_at``. The live scheduler and the .tlog
+    reconstruction judge link silences against this same end."""
+    step = (last - first) / (sends - 1) if sends > 1 else timeout
+    return in_progress_at + 4 * step if in_progress_at is not None else last + step
 
 
 class ProgressRules:

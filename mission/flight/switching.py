@@ -12,6 +12,7 @@ from typing import TYPE_CHECKING, Any
 
 from planner.errors import LinkError
 
+from mission.flight.progress import nominal_give_up
 from mission.link.command import command_name
 from mission.link.results import MavResult, mav_result
 
@@ -51,13 +52,10 @@ class Switching(_Base):
             self._free_since = end if end is not None else time.time()
 
     def _nominal_give_up(self, sent: list[float], after: float | None = None) -> None:
-        """The wait's give-up on the .tlog's clock, as :mod:`replay.tlog_commands` infers it from
-        the send stamps alone: one re-send spacing after the last send (``command_timeout``
-        while there is one send), or 4 spacings after an IN_PROGRESS at ``after``. Judging the
-        link's silence against this, not against when a busy loop really woke, lets a rebuilt
+        """The wait's give-up as the .tlog rebuild infers it (:func:`nominal_give_up`): judging
+        the link's silence against it, not against when a busy loop really woke, lets a rebuilt
         record notice the same losses as the live one."""
-        step = (sent[-1] - sent[0]) / (len(sent) - 1) if len(sent) > 1 else self.command_timeout
-        self._wait_deadline = after + 4 * step if after is not None else sent[-1] + step
+        self._wait_deadline = nominal_give_up(sent[0], sent[-1], len(sent), self.command_timeout, after)
 
     def _command_wait(self, link: Any, cmd: int, params: Any, text: str, valid_seq: int | None,
                       t_start: float) -> tuple[str, str, int, float]:
