@@ -6,12 +6,14 @@ Everything is measured side by side in one run, as medians of ``--runs`` child p
   ``--help``, an error on a missing file, and ``plan missions/simple.json --json``;
 * big roadmaps (k-nearest-neighbour geometric roadmaps from planner.generate, generated once
   into --dir): ``plan FILE`` (text), ``plan FILE --json``, ``plan FILE --solver algorithm1``, and
-  the solve alone in this process (load + solve, no start-up, no output). Peak RSS per child
+  the solve alone in this process (load + solve, no start-up, no output), and the load alone
+  (``load_roadmap``: read, parse, validate) timed inside fresh children. Peak RSS per child
   comes from wait4's rusage.
 
     .venv/bin/python bench/bench_plan_cli.py --sizes 10000 100000 1000000
 Targets (issue 12): simple.json --json <= 1.5x import numpy; --help and errors <= 0.3 s;
-plan --json <= 1.3x plan (text) at every size; 10^5 --json <= 3 s; 10^6 <= 15 s and <= 2 GB.
+plan --json <= 1.3x plan (text) at every size; 10^5 --json <= 3 s; 10^6 <= 15 s and <= 2 GB;
+loading a 10^6-node file <= 3 s.
 """
 
 from __future__ import annotations
@@ -89,18 +91,34 @@ def in_process(path: Path) -> float:
     return time.perf_counter() - t
 
 
+LOAD = ("import sys, time; sys.path.insert(0, sys.argv[2]); from planner.roadmap import "
+        "load_roadmap; t = time.perf_counter(); load_roadmap(sys.argv[1]); "
+        "print(time.perf_counter() - t)")
+
+
+def load_seconds(path: Path, runs: int) -> float:
+    """Median seconds of ``load_roadmap`` (read, parse, validate) in fresh child processes,
+    as the first thing a ``plan`` does after its imports."""
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+    return statistics.median(
+        float(subprocess.run([sys.executable, "-c", LOAD, str(path), str(ROOT)], env=env,
+                             check=True, capture_output=True, text=True).stdout)
+        for _ in range(runs))
+
+
 def big(sizes: list[int], directory: Path, runs: int) -> None:
     numpy, _ = median([sys.executable, "-c", "import numpy"], runs)
-    print(f"{'nodes':>9} {'solve s':>8} {'text s':>7} {'json s':>7} {'A1 s':>6} {'json/text':>9} "
-          f"{'json/solve':>10} {'json/numpy':>10} {'peak MB':>8}")
+    print(f"{'nodes':>9} {'load s':>7} {'solve s':>8} {'text s':>7} {'json s':>7} {'A1 s':>6} "
+          f"{'json/text':>9} {'json/solve':>10} {'json/numpy':>10} {'peak MB':>8}")
     for n in sizes:
         path = ensure_file(n, directory)
         reps = runs if n <= 100_000 else 1
+        load = load_seconds(path, max(3, reps))
         solve = min(in_process(path) for _ in range(reps))
         text, _ = median([EXE, "plan", str(path)], reps)
         js, peak = median([EXE, "plan", str(path), "--json"], reps)
         a1, _ = median([EXE, "plan", str(path), "--solver", "algorithm1"], reps)
-        print(f"{n:>9} {solve:>8.2f} {text:>7.2f} {js:>7.2f} {a1:>6.2f} {js / text:>9.2f} "
+        print(f"{n:>9} {load:>7.2f} {solve:>8.2f} {text:>7.2f} {js:>7.2f} {a1:>6.2f} {js / text:>9.2f} "
               f"{js / solve:>10.2f} {js / numpy:>10.1f} {peak:>8.0f}", flush=True)
 
 

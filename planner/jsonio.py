@@ -62,14 +62,15 @@ def _items(obj: Any) -> int:
     return len(obj) if isinstance(obj, (list, tuple)) else 0
 
 
-def dumps(obj: Any) -> bytes:
-    """``obj`` as compact UTF-8 JSON bytes (no trailing newline).
+def dumps(obj: Any, *, fast: bool | None = None) -> bytes:
+    """``obj`` as compact UTF-8 JSON bytes (no trailing newline); ``fast`` True insists on
+    msgspec (``obj`` holds :func:`record_type` records), None decides by size.
 
     Non-finite floats become ``null`` with msgspec (strict JSON); the standard library (small
     objects, or msgspec missing) writes ``NaN``/``Infinity`` as ``json.dumps`` does. Results never hold them (W_NE, costs and
     probabilities are finite once a route is solved).
     """
-    ms = _msgspec() if _items(obj) >= SMALL_ITEMS else None
+    ms = _msgspec() if fast or (fast is None and _items(obj) >= SMALL_ITEMS) else None
     if ms is not None:
         return ms.json.encode(obj, enc_hook=_default)
     return json.dumps(obj, default=_default, separators=(",", ":"),
@@ -93,15 +94,19 @@ _RECORDS: dict = {}
 
 
 def write_json(obj: Any, stream=None) -> None:
-    """Write ``obj`` (or JSON ``bytes`` already encoded) as one line to ``stream`` (default
-    ``sys.stdout``) in one write."""
+    """Write ``obj`` as one line to ``stream`` (default ``sys.stdout``): a JSON value, JSON
+    ``bytes`` already encoded (one write), or an iterator of encoded pieces (written as they
+    come, e.g. :meth:`planner.route.SecureRoute.iter_json`)."""
     stream = sys.stdout if stream is None else stream
-    data = (obj if isinstance(obj, bytes) else dumps(obj)) + b"\n"
+    pieces = (obj,) if isinstance(obj, bytes) else \
+        obj if hasattr(obj, "__next__") else (dumps(obj),)
     buf = getattr(stream, "buffer", None)
+    stream.flush()
     if buf is not None:
-        stream.flush()
-        buf.write(data)
+        for piece in pieces:
+            buf.write(piece)
+        buf.write(b"\n")
         buf.flush()
     else:                      # a text stream without a buffer (io.StringIO, pytest's capsys)
-        stream.write(data.decode())
+        stream.write(b"".join(pieces).decode() + "\n")
         stream.flush()

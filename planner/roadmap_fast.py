@@ -12,7 +12,8 @@ fast path only ever accepts files the generic path accepts, with the same result
 
 from typing import Any, Union
 
-from .roadmap_schema import FAST_MIN_BYTES, RecordTable
+from .roadmap_columns import RecordTable
+from .roadmap_schema import FAST_MIN_BYTES
 
 try:
     import msgspec
@@ -49,6 +50,8 @@ def _decoder():
 
 _NODE_NAMES = {k: k for k in ("id", "lat", "lon", "east", "north", "alt")}
 _EDGE_NAMES = {"from": "tail", "to": "to", "stages": "stages", "stage_cost": "stage_cost"}
+#: the keys the typed records have no default for: never absent, no scan for UNSET
+_NODE_REQUIRED, _EDGE_REQUIRED = frozenset({"id"}), frozenset({"from", "to"})
 
 
 def decode_roadmap(raw: bytes) -> dict | None:
@@ -63,6 +66,6 @@ def decode_roadmap(raw: bytes) -> dict | None:
         return None
     data = {k: getattr(f, k) for k in f.__struct_fields__
             if k not in ("nodes", "edges") and getattr(f, k) is not msgspec.UNSET}
-    data["nodes"] = RecordTable(f.nodes, _NODE_NAMES, msgspec.UNSET)
-    data["edges"] = RecordTable(f.edges, _EDGE_NAMES, msgspec.UNSET)
+    data["nodes"] = RecordTable(f.nodes, _NODE_NAMES, msgspec.UNSET, _NODE_REQUIRED)
+    data["edges"] = RecordTable(f.edges, _EDGE_NAMES, msgspec.UNSET, _EDGE_REQUIRED)
     return data

@@ -90,10 +90,11 @@ def _num(x: float) -> str:
 def _nodes(value, origin, altitude, path):
     nodes, keys = _records(value, "nodes", path, NODE_KEYS, nonempty=True)
     n = len(nodes)
-    ids = id_column(nodes, "id", "nodes", path)
-    _check_int_ids(ids, path)
-    index = IdLookup(ids)
-    if len(index) < n:
+    kinds: list = []
+    ids = id_column(nodes, "id", "nodes", path, kinds)
+    index = IdLookup(ids, kinds[0])
+    _check_int_ids(ids, index.array, path)
+    if index.duplicated:
         seen: dict = {}
         for i, v in enumerate(ids):
             if v in seen:
@@ -164,16 +165,17 @@ def _may_be_far(lat, lon, origin) -> bool:
     return bool((arc > 0.95 * MAX_OFFSET).any())
 
 
-def _check_int_ids(ids: list, path) -> None:
-    """Integer node ids must lie in [-MAX_INT, MAX_INT] (vectorized when every id is an int)."""
-    types = set(map(type, ids))
-    if int not in types:
-        return
-    ints = ids if types == {int} else [v for v in ids if type(v) is int]
-    try:
-        arr = np.array(ints, dtype=np.int64)
-    except OverflowError:
-        arr = None
+def _check_int_ids(ids: list, arr: np.ndarray | None, path) -> None:
+    """Integer node ids must lie in [-MAX_INT, MAX_INT] (vectorized: ``arr`` is the ids as
+    int64 when every id is an int, :attr:`IdLookup.array`)."""
+    if arr is None:
+        types = set(map(type, ids))
+        if int not in types:
+            return
+        try:
+            arr = np.array([v for v in ids if type(v) is int], dtype=np.int64)
+        except OverflowError:
+            arr = None
     if arr is not None and -MAX_INT <= arr.min() and arr.max() <= MAX_INT:
         return
     i = next((i for i, v in enumerate(ids) if type(v) is int and not -MAX_INT <= v <= MAX_INT),
@@ -188,9 +190,10 @@ def _node_ref(data, key, index, path):
     if type(v) not in (str, int):
         raise RoadmapError(f"must be a node id (string or integer), got {describe(v)}",
                            path=path, field=key)
-    if v not in index.index:
+    i = index.position(v)
+    if i is None:
         raise RoadmapError(f"unknown node {fmt(v)}", path=path, field=key)
-    return index.index[v]
+    return i
 
 
 def _edge_specs(edges, keys, top, path):

@@ -18,14 +18,13 @@ from __future__ import annotations
 import contextlib
 import difflib
 import gc
-import itertools
 import math
-from operator import attrgetter
 import reprlib
 
 import numpy as np
 
 from .errors import RoadmapError
+from .roadmap_columns import IdLookup, RecordTable  # noqa: F401  (re-exported)
 
 __all__ = [
     "RecordTable", "FAST_MIN_BYTES", "TOP_KEYS", "NODE_KEYS", "EDGE_KEYS", "ORIGIN_KEYS", "MAX_STAGES", "STOP_MODES",
@@ -66,83 +65,6 @@ def no_gc():
     finally:
         if was:
             gc.enable()
-
-
-class RecordTable:
-    """Nodes or edges decoded as structs (:mod:`planner.roadmap_fast`): ``len``, truthiness and :meth:`column` by key."""
-
-    __slots__ = ("rows", "_names", "_unset", "_keys")
-
-    def __init__(self, rows: list, names: dict[str, str], unset: object):
-        self.rows = rows
-        self._names = names          # JSON key -> struct attribute
-        self._unset = unset          # the decoder's "key absent" value
-        self._keys: set | None = None
-
-    def __len__(self) -> int:
-        return len(self.rows)
-
-    def column(self, key: str) -> list:
-        """The values of ``key`` in record order, None where a record does not have it."""
-        vals = list(map(attrgetter(self._names[key]), self.rows))
-        unset = self._unset
-        if unset in vals:
-            vals = [None if v is unset else v for v in vals]
-        return vals
-
-    @property
-    def keys(self) -> set:
-        """The JSON keys that some record has."""
-        if self._keys is None:
-            unset, rows = self._unset, self.rows
-            n = len(rows)
-            first = rows[0] if rows else None      # present there: no scan of the column
-            self._keys = {k for k, a in self._names.items()
-                          if first is not None and getattr(first, a) is not unset
-                          or list(map(attrgetter(a), rows)).count(unset) < n}
-        return self._keys
-
-
-class IdLookup:
-    """Map node ids to indices, vectorized when every id is an integer (else a dict)."""
-
-    def __init__(self, ids: list):
-        self.ids = ids
-        self.index = dict(zip(ids, range(len(ids))))
-        self.first = None
-        self.sorted = None
-        if ids and set(map(type, ids)) == {int}:
-            try:
-                arr = np.array(ids, dtype=np.int64)
-            except OverflowError:
-                return
-            if (np.diff(arr) == 1).all():
-                self.first = int(arr[0])
-            else:
-                self.order = np.argsort(arr, kind="stable")
-                self.sorted = arr[self.order]
-
-    def __len__(self) -> int:
-        return len(self.index)
-
-    def lookup(self, vals: list, kinds: set | None = None) -> np.ndarray:
-        """Indices of ``vals`` (str/int ids; ``kinds`` their types if known), -1 where unknown."""
-        n = len(self.ids)
-        if (self.first is not None or self.sorted is not None) and \
-                (set(map(type, vals)) if kinds is None else kinds) <= {int}:
-            try:
-                arr = np.array(vals, dtype=np.int64)
-            except OverflowError:
-                arr = None
-            if arr is not None:
-                if self.first is not None:
-                    idx = arr - self.first
-                    idx[(idx < 0) | (idx >= n)] = -1
-                    return idx
-                pos = np.minimum(np.searchsorted(self.sorted, arr), n - 1)
-                return np.where(self.sorted[pos] == arr, self.order[pos], -1)
-        return np.fromiter(map(self.index.get, vals, itertools.repeat(-1)), dtype=np.int64,
-                           count=len(vals))
 
 
 def fmt(value, limit: int = 40) -> str:

@@ -139,34 +139,67 @@ class SecureRoute:
     # -- serialisation (the `plan --json` contract) ------------------------------------------
     def to_dict(self, sample: SampledPath | None = None) -> dict[str, Any]:
         """The ``plan --json`` document (keys are a contract: scripts rely on them)."""
-        return self._document(sample, None)
-
-    def to_json(self, sample: SampledPath | None = None) -> bytes:
-        """``to_dict`` as compact UTF-8 JSON, built for size: with msgspec the edges are typed
-        records (gc-free, encoded in C), a third of the time and memory of 10^6 edge dicts."""
-        rec = jsonio.record_type("Edge", EDGE_JSON_KEYS) if self.roadmap.n_edges >= \
-            jsonio.SMALL_ITEMS else None
-        return jsonio.dumps(self._document(sample, rec))
-
-    def _document(self, sample: SampledPath | None, record) -> dict[str, Any]:
+        out = self._document(sample)
         rm = self.roadmap
-        ids = rm.node_ids
-        plain = [_plain(n) for n in ids]
-        # whole columns through tolist(): one pass in C instead of five numpy reads per edge
-        tails, heads = rm.tail.tolist(), rm.head.tolist()
-        if plain != list(range(len(plain))):             # ids other than their own indices
-            tails, heads = [plain[i] for i in tails], [plain[i] for i in heads]
-        cols = (tails, heads,
+        plain = [_plain(n) for n in rm.node_ids]
+        cols = ([plain[i] for i in rm.tail.tolist()], [plain[i] for i in rm.head.tolist()],
                 rm.stages.tolist(), np.asarray(self.costs.attacked, dtype=float).tolist(),
                 np.asarray(self.costs.nominal, dtype=float).tolist(),
                 np.asarray(self.meta.edge_usage, dtype=float).tolist(),
                 np.asarray(self.meta.attack_marginals, dtype=float).tolist())
-        if record is not None:
-            edges = list(map(record, *cols))
-        else:
-            edges = [{"from": u, "to": v, "stages": k, "attacked_cost": w, "nominal_cost": m,
-                      "use_probability": q, "attack_probability": h}
-                     for u, v, k, w, m, q, h in zip(*cols)]
+        out["edges"] = [dict(zip(EDGE_JSON_KEYS, r)) for r in zip(*cols)]
+        return out
+
+    def to_json(self, sample: SampledPath | None = None) -> bytes:
+        """``to_dict`` as compact UTF-8 JSON (the pieces of :meth:`iter_json` joined)."""
+        return b"".join(self.iter_json(sample))
+
+    def iter_json(self, sample: SampledPath | None = None, *, chunk: int = 1 << 14):
+        """``to_json`` in pieces: the document's head, its ``edges`` array ``chunk`` records at a
+        time, its tail. Concatenated they are exactly ``to_json``; ``plan --json`` writes them as
+        they come, so a 10^6-node result (300 MB) is never built whole, and each chunk's
+        records (typed msgspec records, gc-free, encoded in C) stay in the CPU's cache."""
+        doc = self._document(sample)
+        keys = list(doc)
+        cut = keys.index("edges")
+        head = jsonio.dumps({k: doc[k] for k in keys[:cut]})
+        tail = jsonio.dumps({k: doc[k] for k in keys[cut + 1:]})
+        yield head[:-1] + b',"edges":['
+        first = True
+        for piece in self._edge_records(chunk):
+            if piece:
+                yield piece if first else b"," + piece
+                first = False
+        yield b"]," + tail[1:]
+
+    def _edge_records(self, chunk: int):
+        """The ``edges`` records, encoded ``chunk`` at a time, without the array's brackets."""
+        rm, n = self.roadmap, self.roadmap.n_edges
+        numbers = _int_ids(rm.node_ids)                     # integer ids: gathered in numpy
+        plain = None if numbers is not None else [_plain(x) for x in rm.node_ids]
+        arrays = (rm.stages, np.asarray(self.costs.attacked, dtype=float),
+                  np.asarray(self.costs.nominal, dtype=float),
+                  np.asarray(self.meta.edge_usage, dtype=float),
+                  np.asarray(self.meta.attack_marginals, dtype=float))
+        record = jsonio.record_type("Edge", EDGE_JSON_KEYS) if n >= jsonio.SMALL_ITEMS else None
+        for a in range(0, n, chunk):
+            # whole columns through tolist(): one pass in C instead of five numpy reads per edge
+            if numbers is not None:
+                tails = numbers[rm.tail[a:a + chunk]].tolist()
+                heads = numbers[rm.head[a:a + chunk]].tolist()
+            else:
+                tails = [plain[i] for i in rm.tail[a:a + chunk].tolist()]
+                heads = [plain[i] for i in rm.head[a:a + chunk].tolist()]
+            cols = (tails, heads, *(x[a:a + chunk].tolist() for x in arrays))
+            if record is not None:
+                rows = list(map(record, *cols))
+            else:
+                rows = [dict(zip(EDGE_JSON_KEYS, r)) for r in zip(*cols)]
+            yield jsonio.dumps(rows, fast=record is not None)[1:-1]
+
+    def _document(self, sample: SampledPath | None) -> dict[str, Any]:
+        rm = self.roadmap
+        ids = rm.node_ids
         out: dict[str, Any] = {
             "roadmap": rm.name,
             "value": self.value,
@@ -176,7 +209,7 @@ class SecureRoute:
             "routes": [{"path": [_plain(n) for n in p], "probability": q} for p, q in self.routes],
             "attacks": [{"edges": [[_plain(u), _plain(v)] for u, v in a], "probability": q}
                         for a, q in self.attacks],
-            "edges": edges,
+            "edges": None,            # filled by to_dict, streamed by iter_json
             "heuristic": {"path": [_plain(n) for n in self.heuristic_path],
                           "value": self.heuristic_value},
             "start": _plain(ids[rm.start]), "goal": _plain(ids[rm.goal]),
@@ -191,6 +224,17 @@ class SecureRoute:
 #: the keys of each ``edges`` record of ``plan --json``, in order
 EDGE_JSON_KEYS = ("from", "to", "stages", "attacked_cost", "nominal_cost", "use_probability",
                   "attack_probability")
+
+
+def _int_ids(ids) -> np.ndarray | None:
+    """The node ids as an int64 array when every one is an integer (not a bool), else None."""
+    if not all(issubclass(k, (int, np.integer)) and not issubclass(k, (bool, np.bool_))
+               for k in set(map(type, ids))):
+        return None
+    try:
+        return np.array(ids, dtype=np.int64)
+    except OverflowError:
+        return None
 
 
 def _plain(x):

@@ -493,3 +493,35 @@ def test_fuzz_only_roadmap_errors(data):
         assert "\n" not in str(err) and str(err).startswith(P + ": ")
     else:
         assert r.n_nodes == 4 and np.isfinite(r.length).all() and (r.stages >= 1).all()
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.one_of(
+    st.lists(st.integers(-50, 50), min_size=1, max_size=12),                    # int ids
+    st.integers(-5, 5).flatmap(lambda a: st.integers(1, 12).map(                 # consecutive
+        lambda n: list(range(a, a + n)))),
+    st.lists(st.one_of(st.integers(0, 9), st.sampled_from(["a", "b", "1"]),       # mixed, huge
+                       st.just(2 ** 70)), min_size=1, max_size=8)),
+    st.lists(st.one_of(st.integers(-60, 60), st.sampled_from(["a", "1", "z"]), st.just(2 ** 70)),
+             max_size=10))
+def test_id_lookup_agrees_with_a_dict(ids, queries):
+    """The vectorized id lookup (consecutive ints, sorted ints, or a dict) finds what a dict
+    finds, never confuses 1 with "1", and tells duplicates like a dict does."""
+    from planner.roadmap_columns import IdLookup
+
+    ref = {v: i for i, v in enumerate(ids)}
+    look = IdLookup(ids)
+    assert look.duplicated == (len(ref) < len(ids))
+    if not look.duplicated:
+        assert [look.position(q) for q in queries] == [ref.get(q) for q in queries]
+        assert look.lookup(queries).tolist() == [ref.get(q, -1) for q in queries]
+        assert look.lookup(list(ids)).tolist() == list(range(len(ids)))
+
+
+@pytest.mark.parametrize("ids", [[5, 9, 7, 9], [3, 4, 5, 3], ["s", "t", "s"]])
+def test_duplicate_ids_of_every_kind_are_named(ids):
+    d = {"nodes": [{"id": v, "east": 10.0 * i, "north": 0.0} for i, v in enumerate(ids)],
+         "edges": [], "start": ids[0], "goal": ids[1], "origin": {"lat": 47.0, "lon": 8.0}, "altitude": 30.0}
+    j = min(i for i, v in enumerate(ids) if ids.index(v) < i)
+    with pytest.raises(RoadmapError, match=rf"nodes\[{j}\]\.id: duplicate node id"):
+        roadmap_from_dict(d)

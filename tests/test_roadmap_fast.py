@@ -103,3 +103,42 @@ def test_plan_json_of_a_big_route_is_its_dict(big):
     doc = json.loads(route.to_json(sample))
     assert doc == json.loads(json.dumps(route.to_dict(sample)))
     assert list(doc["edges"][0]) == list(EDGE_JSON_KEYS) and len(doc["edges"]) == len(big["edges"])
+
+
+@pytest.mark.parametrize("ids", ["strings", "integers"])
+def test_plan_json_streamed_in_any_chunks_is_the_document(big, ids):
+    """``iter_json`` in chunks of any size (one record, a prime, more than all) joins into
+    the same JSON text, which is ``to_dict``; ``write_json`` writes the pieces as one line."""
+    import io
+
+    from hypothesis import given, settings, strategies as st
+
+    from planner.jsonio import write_json
+    from planner.route import solve
+
+    d = json.loads(json.dumps(big))
+    if ids == "integers":                            # ids 10, 13, 16 ...: gathered in numpy
+        new = {n["id"]: 10 + 3 * i for i, n in enumerate(d["nodes"])}
+        for n in d["nodes"]:
+            n["id"] = new[n["id"]]
+        for e in d["edges"]:
+            e["from"], e["to"] = new[e["from"]], new[e["to"]]
+        for k in ("start", "goal"):
+            d[k] = new[d[k]]
+    route = solve(_generic(d))
+    sample = route.sample(5)
+    whole = route.to_json(sample)
+    assert json.loads(whole) == json.loads(json.dumps(route.to_dict(sample)))
+
+    @settings(max_examples=12, deadline=None)
+    @given(st.one_of(st.integers(1, 50), st.integers(51, 3 * len(d["edges"]))))
+    def chunked(chunk):
+        pieces = list(route.iter_json(sample, chunk=chunk))
+        assert b"".join(pieces) == whole
+        assert len(pieces) == 2 + -(-len(d["edges"]) // chunk)
+    chunked()
+    text, binary = io.StringIO(), io.TextIOWrapper(io.BytesIO())
+    write_json(route.iter_json(sample, chunk=997), text)
+    write_json(route.iter_json(sample, chunk=997), binary)
+    assert text.getvalue() == whole.decode() + "\n"
+    assert binary.buffer.getvalue() == whole + b"\n"

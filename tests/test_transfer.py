@@ -146,22 +146,21 @@ def test_clear_and_set_current_on_mavsdk_server(server_py):
     assert download(server_py.link) == []
 
 
-def test_upload_speed_matches_mavsdk(server_py, server_sdk):
+def test_clean_upload_waits_on_no_timer(server_py, server_sdk):
+    """On a clean link every item goes once, driven by the vehicle's requests and never by a
+    timer: with 20 s timeouts, one timer wait anywhere would make the upload take 20 s. (The
+    speed against MAVSDK's own upload is a ratio that bench/bench_upload.py measures; a timed
+    assertion here would only measure the machine's load.)"""
     items = make_items(1000)
-    ours, theirs = [], []
-    for _ in range(3):
-        t0 = time.perf_counter()
-        upload(server_py.link, items, verify=False, progress=False)
-        ours.append(time.perf_counter() - t0)
-        _server_mission(server_py)
-        t0 = time.perf_counter()
-        tm.upload(server_sdk.link, items, verify=False)
-        theirs.append(time.perf_counter() - t0)
-        _server_mission(server_sdk)
-    ours.sort()
-    theirs.sort()
-    # the bench (bench/bench_upload.py) reports the ratio; here only guard against a regression
-    assert ours[1] <= max(2.0 * theirs[1], 0.15), (ours, theirs)
+    t0 = time.perf_counter()
+    res = upload(server_py.link, items, verify=False, progress=False, timeout=20.0, item_timeout=20.0)
+    elapsed = time.perf_counter() - t0
+    assert res.ok and res.items == 1000 and res.retries == 0 and res.repeats == 0, res
+    assert elapsed < 15.0, elapsed
+    result, got = _server_mission(server_py)
+    assert compare_items(items, got) == []
+    tm.upload(server_sdk.link, items, verify=False)          # the reference side still takes it
+    assert compare_items(items, _server_mission(server_sdk)[1]) == []
 
 
 # ---------------------------------------------------------------------------------------------

@@ -126,7 +126,7 @@ def run_plan(args) -> int:
 
         record_plan(route, rrd=args.rrd, spawn=args.spawn, sample=sample)
     if args.json:
-        write_json(route.to_json(sample))
+        write_json(route.iter_json(sample))
         return 0
     print(render_plan(route, sample, args.seed))
     return 0
