@@ -140,14 +140,8 @@ class SecureRoute:
     def to_dict(self, sample: SampledPath | None = None) -> dict[str, Any]:
         """The ``plan --json`` document (keys are a contract: scripts rely on them)."""
         out = self._document(sample)
-        rm = self.roadmap
-        plain = [_plain(n) for n in rm.node_ids]
-        cols = ([plain[i] for i in rm.tail.tolist()], [plain[i] for i in rm.head.tolist()],
-                rm.stages.tolist(), np.asarray(self.costs.attacked, dtype=float).tolist(),
-                np.asarray(self.costs.nominal, dtype=float).tolist(),
-                np.asarray(self.meta.edge_usage, dtype=float).tolist(),
-                np.asarray(self.meta.attack_marginals, dtype=float).tolist())
-        out["edges"] = [dict(zip(EDGE_JSON_KEYS, r)) for r in zip(*cols)]
+        out["edges"] = [dict(zip(EDGE_JSON_KEYS, r))
+                        for r in zip(*self._edge_columns(0, self.roadmap.n_edges, self._ids()))]
         return out
 
     def to_json(self, sample: SampledPath | None = None) -> bytes:
@@ -156,8 +150,8 @@ class SecureRoute:
 
     def iter_json(self, sample: SampledPath | None = None, *, chunk: int = 1 << 14):
         """``to_json`` in pieces: the document's head, its ``edges`` array ``chunk`` records at a
-        time, its tail. Concatenated they are exactly ``to_json``; ``plan --json`` writes them as
-        they come, so a 10^6-node result (300 MB) is never built whole, and each chunk's
+        time, its tail. Concatenated they are one JSON text, ``to_dict``'s; ``plan --json``
+        writes them as they come, so a 10^6-node result (300 MB) is never built whole, and each chunk's
         records (typed msgspec records, gc-free, encoded in C) stay in the CPU's cache."""
         doc = self._document(sample)
         keys = list(doc)
@@ -174,28 +168,34 @@ class SecureRoute:
 
     def _edge_records(self, chunk: int):
         """The ``edges`` records, encoded ``chunk`` at a time, without the array's brackets."""
-        rm, n = self.roadmap, self.roadmap.n_edges
-        numbers = _int_ids(rm.node_ids)                     # integer ids: gathered in numpy
-        plain = None if numbers is not None else [_plain(x) for x in rm.node_ids]
-        arrays = (rm.stages, np.asarray(self.costs.attacked, dtype=float),
-                  np.asarray(self.costs.nominal, dtype=float),
-                  np.asarray(self.meta.edge_usage, dtype=float),
-                  np.asarray(self.meta.attack_marginals, dtype=float))
+        n, ids = self.roadmap.n_edges, self._ids()
         record = jsonio.record_type("Edge", EDGE_JSON_KEYS) if n >= jsonio.SMALL_ITEMS else None
         for a in range(0, n, chunk):
-            # whole columns through tolist(): one pass in C instead of five numpy reads per edge
-            if numbers is not None:
-                tails = numbers[rm.tail[a:a + chunk]].tolist()
-                heads = numbers[rm.head[a:a + chunk]].tolist()
-            else:
-                tails = [plain[i] for i in rm.tail[a:a + chunk].tolist()]
-                heads = [plain[i] for i in rm.head[a:a + chunk].tolist()]
-            cols = (tails, heads, *(x[a:a + chunk].tolist() for x in arrays))
+            cols = self._edge_columns(a, a + chunk, ids)
             if record is not None:
                 rows = list(map(record, *cols))
             else:
                 rows = [dict(zip(EDGE_JSON_KEYS, r)) for r in zip(*cols)]
             yield jsonio.dumps(rows, fast=record is not None)[1:-1]
+
+    def _ids(self) -> np.ndarray | list:
+        """The node ids for JSON: an int64 array when all are integers (gathered in numpy),
+        else a list of plain Python values."""
+        numbers = _int_ids(self.roadmap.node_ids)
+        return numbers if numbers is not None else [_plain(x) for x in self.roadmap.node_ids]
+
+    def _edge_columns(self, lo: int, hi: int, ids) -> tuple[list, ...]:
+        """The values of edges ``lo:hi`` for :data:`EDGE_JSON_KEYS`, column by column: whole
+        columns through tolist(), one pass in C instead of five numpy reads per edge."""
+        rm = self.roadmap
+        if isinstance(ids, np.ndarray):
+            ends = [ids[x[lo:hi]].tolist() for x in (rm.tail, rm.head)]
+        else:
+            ends = [[ids[i] for i in x[lo:hi].tolist()] for x in (rm.tail, rm.head)]
+        floats = (np.asarray(x, dtype=float)[lo:hi].tolist() for x in (
+            self.costs.attacked, self.costs.nominal, self.meta.edge_usage,
+            self.meta.attack_marginals))
+        return (*ends, rm.stages[lo:hi].tolist(), *floats)
 
     def _document(self, sample: SampledPath | None) -> dict[str, Any]:
         rm = self.roadmap

@@ -32,6 +32,7 @@ import numpy as np
 
 from mission.flight.records import FlightEvent, StageDecision
 from mission.link.items import NAV_LOITER_UNLIM
+from mission.link.statustext import TextChunks
 from mission.flight.progress import ProgressRules, noticed_silence
 
 from .tlog_commands import CommandBook
@@ -82,6 +83,7 @@ class StageRebuilder(CommandBook, ProgressRules):
         self.last_seq = max(self.seq_of) if self.seq_of else -1
         self.decisions: dict[int, StageDecision] = {}
         self.flags: dict[int, set] = collections.defaultdict(set)
+        self._texts = TextChunks()                      # STATUSTEXT chunks -> texts
         self.l = [0] * len(mission.edges)
         self.stopped = [False] * len(mission.edges)
         self.next_idx, self.open_idx = 0, None
@@ -244,11 +246,12 @@ class StageRebuilder(CommandBook, ProgressRules):
         elif mtype == "MISSION_ITEM_REACHED":
             self._on_reached(int(msg.seq))
         elif mtype == "STATUSTEXT":
-            hit = _REPORT.match(msg.text or "")
-            if hit:
-                self._on_report(hit.group(1), int(hit.group(2)))
-            else:
-                self.event("STATUSTEXT", msg.text)
+            for text in self._texts.feed(msg):          # chunks joined, as the live scheduler
+                hit = _REPORT.match(text)
+                if hit:
+                    self._on_report(hit.group(1), int(hit.group(2)))
+                else:
+                    self.event("STATUSTEXT", text)
         elif mtype == "NAMED_VALUE_INT":
             name = msg.name.rstrip("\x00") if isinstance(msg.name, str) else \
                 msg.name.decode(errors="replace").rstrip("\x00")

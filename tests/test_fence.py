@@ -338,13 +338,16 @@ def test_embedded_ardupilot_for_a_world_enforces_the_world_fence_only():
     assert [e.kind for e in r.events if e.kind == "FENCE_BREACH"] == ["FENCE_BREACH"]
 
 
-def _landing(rally, **params):
-    """Where the SHORT_AREA breach flight (RTL at the area's north edge, 140 m from home) lands."""
+def _landing(rally, autopilot="ardupilot", texts=None, **params):
+    """Where the SHORT_AREA breach flight (RTL at the area's north edge, 140 m from home) lands
+    (``texts``, a list, receives the vehicle's STATUSTEXTs)."""
     world = dict(SHORT_AREA, rally=rally)
-    opts = FlightOptions.from_kwargs(seed=1, speedup=60,
+    opts = FlightOptions.from_kwargs(seed=1, speedup=60, autopilot=autopilot,
                                      vehicle_options=dict(FAST, params=params) if params else FAST)
     r = Sortie(_roadmap(world), opts).run()
     assert not r.completed and any(e.kind == "FENCE_BREACH" for e in r.events)
+    if texts is not None:
+        texts += [e.text.strip() for e in r.events if e.kind == "STATUSTEXT"]
     lat, lon = r.positions[-1][1:3]
     e, n = planner.geo.geodetic_to_local([lat], [lon], [0.0], (HOME[0], HOME[1], 0.0))
     return float(e[0]), float(n[0])
@@ -362,3 +365,20 @@ def test_rtl_lands_at_the_closest_rally_point_as_ardupilot():
     assert np.hypot(*_landing([behind])) < 8
     e, n = _landing([behind], RALLY_INCL_HOME=0)
     assert abs(n + 82.0) < 8, (e, n)
+
+
+def test_px4_rtl_goes_to_the_closest_of_home_and_the_rally_points():
+    """PX4's RTL_TYPE (RTL::findRtlDestination): 0, a multicopter's default, the closest of home
+    and the rally points; 1 a rally point even when home is closer; 2 home; with its texts."""
+    near = {"lat": -35.3622, "lon": 149.1655, "alt": 40.0}     # ~25 m from where it turns back
+    behind = {"lat": -35.3640, "lon": 149.1652, "alt": 40.0}   # 80 m south of home
+    texts: list = []
+    e, n = _landing([near], "px4", texts, GF_ACTION=3)
+    assert abs(n - 118.0) < 8 and abs(e - 24.0) < 8, (e, n)
+    start = [t for t in texts if t.startswith("RTL: start return at ")]
+    assert len(start) == 1 and start[0].endswith(" m above destination)"), texts
+    assert texts.index(start[0]) < texts.index("RTL: land at destination")
+    assert np.hypot(*_landing([behind], "px4", GF_ACTION=3)) < 8              # home is closer
+    e, n = _landing([behind], "px4", GF_ACTION=3, RTL_TYPE=1)
+    assert abs(n + 82.0) < 8, (e, n)
+    assert np.hypot(*_landing([near], "px4", GF_ACTION=3, RTL_TYPE=2)) < 8

@@ -47,7 +47,8 @@ NAN = math.nan
 GEOFENCE = 0x100000
 INT32, REAL32 = 6, 9
 STREAMED = {"MISSION_CURRENT", "GLOBAL_POSITION_INT", "SYS_STATUS", "GPS_RAW_INT", "RELAY_STATUS",
-            "SERVO_OUTPUT_RAW", "EXTENDED_SYS_STATE", "ACTUATOR_OUTPUT_STATUS"}
+            "SERVO_OUTPUT_RAW", "EXTENDED_SYS_STATE", "ACTUATOR_OUTPUT_STATUS", "ATTITUDE",
+            "VFR_HUD"}
 Gcs = test_vehicle.Gcs
 wp, do = test_vehicle.wp, test_vehicle.do
 
@@ -199,10 +200,61 @@ def test_px4_streams_unasked():
         msgs = collect(g, 2.2)
     seen = {m.get_type() for m in msgs}
     want = {"HEARTBEAT", "SYS_STATUS", "GLOBAL_POSITION_INT", "MISSION_CURRENT",
-            "SERVO_OUTPUT_RAW", "EXTENDED_SYS_STATE", "GPS_RAW_INT"}
+            "SERVO_OUTPUT_RAW", "EXTENDED_SYS_STATE", "GPS_RAW_INT", "ATTITUDE", "VFR_HUD"}
     assert want <= recorded and want <= seen, (want - recorded, want - seen)
     assert seen - {"STATUSTEXT"} <= recorded
     assert count(msgs, "GLOBAL_POSITION_INT") >= 15
+    # as recorded: ATTITUDE goes with GLOBAL_POSITION_INT, VFR_HUD at ~4 Hz (3.6 Hz there)
+    rec = tlog("px4-sih-simple-first3s.tlog")
+    assert count(rec, "ATTITUDE") == count(rec, "GLOBAL_POSITION_INT")
+    assert abs(count(msgs, "ATTITUDE") - count(msgs, "GLOBAL_POSITION_INT")) <= 2
+    assert 6 <= count(msgs, "VFR_HUD") <= 11
+
+
+def test_hud_streams_asked_by_group_agree_with_the_position_in_flight():
+    """QGroundControl and MAVProxy ask ArduCopter for EXTRA1 (ATTITUDE) and EXTRA2 (VFR_HUD) by
+    group; in flight they must tell what GLOBAL_POSITION_INT tells: heading, ground speed,
+    climb, altitude above mean sea level; the throttle is the hover throttle in the air, 0 on
+    the ground."""
+    with vehicle(speedup=20.0, prearm_seconds=0.05) as (v, g):
+        lat0, lon0, alt0 = v.autopilot.home
+        for group, hz in ((6, 10), (10, 10), (11, 10)):          # POSITION, EXTRA1, EXTRA2
+            g.c.mav.request_data_stream_send(1, 1, group, hz, 1)
+        ground = collect(g, 0.5, ["VFR_HUD", "ATTITUDE"])
+        assert count(ground, "VFR_HUD") >= 2 and count(ground, "ATTITUDE") >= 2
+        assert all(m.throttle == 0 and m.groundspeed == 0 for m in ground
+                   if m.get_type() == "VFR_HUD")
+        items = [wp(0, 0, 0), wp(lat0, lon0, 10, 22), wp(lat0 + 1e-3, lon0 + 1e-3, 30),
+                 wp(lat0 + 1e-3, lon0 + 1e-3, 0, 21)]
+        assert g.upload(items)[0].type == 0
+        assert g.command(176, 1, 4).result == ACCEPTED           # GUIDED
+        assert arm_when_ready(g).result == ACCEPTED
+        assert g.command(300).result == ACCEPTED                 # MISSION_START -> AUTO
+        msgs = collect(g, 4.0, ["VFR_HUD", "ATTITUDE", "GLOBAL_POSITION_INT"])
+    bearing = math.degrees(math.atan2(1e-3 * math.cos(math.radians(lat0)), 1e-3))
+    pairs = []                                  # each HUD message with the position before it
+    last = None
+    for m in msgs:
+        if m.get_type() == "GLOBAL_POSITION_INT":
+            last = m
+        elif last is not None:
+            pairs.append((m, last))
+    cruise = [(h, p) for h, p in pairs if h.get_type() == "VFR_HUD" and h.groundspeed > 1.0]
+    assert len(cruise) >= 5, len(cruise)
+    for hud, pos in cruise:
+        assert hud.groundspeed == pytest.approx(math.hypot(pos.vx, pos.vy) / 100, abs=0.05)
+        assert hud.airspeed == hud.groundspeed
+        assert abs((hud.heading - pos.hdg / 100 + 180) % 360 - 180) <= 1
+        assert abs(hud.heading - bearing) <= 1                  # the leg's direction
+        assert hud.throttle == 35                               # MOT_THST_HOVER's default
+        assert hud.alt == pytest.approx(pos.alt / 1000, abs=0.5)
+        assert hud.alt - alt0 == pytest.approx(pos.relative_alt / 1000, abs=0.5)
+    assert any(h.climb > 0.5 for h, _ in pairs if h.get_type() == "VFR_HUD")
+    att = [(a, p) for a, p in pairs if a.get_type() == "ATTITUDE" and math.hypot(p.vx, p.vy) > 100]
+    assert len(att) >= 5
+    for a, pos in att:
+        assert a.roll == 0 and a.pitch == 0
+        assert math.degrees(a.yaw) == pytest.approx(pos.hdg / 100, abs=1)
 
 
 def test_streams_by_default_option_overrides_the_personality():

@@ -44,6 +44,7 @@ from planner.errors import LinkError
 
 from mission.flight.records import FlightEvent, StageDecision, notify
 from mission.link.items import NAV_LOITER_UNLIM
+from mission.link.statustext import TextChunks
 from mission.flight.stages import ScheduleOutcome, StageBook, noticed_silence
 from mission.flight.switching import Switching
 from mission.flight.stage_plan import decide, draw_uniforms, stage_keys
@@ -102,6 +103,7 @@ class Scheduler(Switching, StageBook):
         self.route, self.mission, self.rm = route, mission, route.roadmap
         self.watch, self._closed_at, self._unconfirmed_flagged = watch, {}, False
         self._skip_n = 0   # .tlog records up to this one were handled by backfill()
+        self._texts = TextChunks()                      # STATUSTEXT chunks -> texts
         self.stage_hook = stage_hook
         self.live, self.bake, self.observer = bool(live), bake, observer
         self.t0 = time.monotonic() if t0 is None else float(t0)
@@ -309,19 +311,18 @@ class Scheduler(Switching, StageBook):
                 self._start_end()
                 loiter = self.mission.items[-1].command == NAV_LOITER_UNLIM
                 self._finish(True, "loitering at the goal" if loiter else f"{self.mission.end} complete")
-        elif t in ("STATUSTEXT", "NAMED_VALUE_INT"):
-            if t == "STATUSTEXT":
-                text = m.text.decode("utf-8", "replace") if isinstance(m.text, bytes) else (m.text or "")
-                hit = _REPORT.match(text.rstrip("\x00"))
-                kind, seq = (hit.group(1), int(hit.group(2))) if hit else (None, None)
-                if kind is None:
-                    self.event("STATUSTEXT", text.rstrip("\x00"))
-            else:
-                name = m.name.rstrip("\x00") if isinstance(m.name, str) else m.name.decode().rstrip("\x00")
-                kind = {"ATTACK": "ATTACK", "DETECT": "DETECTED"}.get(name)
-                seq = int(m.value)
+        elif t == "STATUSTEXT":
+            for text in self._texts.feed(m):            # long texts come in chunks (PX4)
+                hit = _REPORT.match(text)
+                if hit:
+                    self._on_report(hit.group(1), int(hit.group(2)))
+                else:
+                    self.event("STATUSTEXT", text)
+        elif t == "NAMED_VALUE_INT":
+            name = m.name.rstrip("\x00") if isinstance(m.name, str) else m.name.decode().rstrip("\x00")
+            kind = {"ATTACK": "ATTACK", "DETECT": "DETECTED"}.get(name)
             if kind is not None:
-                self._on_report(kind, seq)
+                self._on_report(kind, int(m.value))
         elif t == "HEARTBEAT":
             self._on_heartbeat(bool(m.base_mode & _ARMED))
         if self.countermeasure is not None and t in self.countermeasure.types:

@@ -38,6 +38,7 @@ from pymavlink import mavutil
 from planner.errors import LinkError
 
 from mission.link.items import TRANSFER_MESSAGES
+from mission.link.statustext import TextChunks
 from mission.link.io import MAV_AUTOPILOT_INVALID, MAV_TYPE_GCS, LinkIO, Subscription, Tlog, tlog_time
 from mission.link.url import LinkURL, load_signing_key, parse_url
 
@@ -65,7 +66,7 @@ class Link(LinkIO):
     autopilot : MAV_AUTOPILOT (3 ArduPilot, 12 PX4, 0 generic); vehicle_type : MAV_TYPE
     system_status : MAV_STATE; base_mode, custom_mode : flight mode fields
     peer_signed : the vehicle's messages carry a MAVLink 2 signature
-    statustexts : the last STATUSTEXT lines from the vehicle (deque of str)
+    statustexts : the last STATUSTEXT lines from the vehicle (deque of str; chunks joined)
     plan_ids : mission_type -> opaque_id from the last MISSION_ACK (upload) / MISSION_COUNT
         (download); compare with MISSION_CURRENT.mission_id to detect plan changes (0 = unused)
     """
@@ -89,6 +90,7 @@ class Link(LinkIO):
         self.last_heartbeat = 0.0
         self.peer_signed = False
         self.statustexts: collections.deque[str] = collections.deque(maxlen=50)
+        self._texts = TextChunks()        # long texts arrive in chunks (PX4)
         self.plan_ids: dict[int, int] = {}  # mission_type -> opaque_id of the last upload/download
         self.received = 0
         self.sent = 0
@@ -130,7 +132,7 @@ class Link(LinkIO):
         if mtype == "HEARTBEAT":
             self._on_heartbeat(msg)
         elif mtype == "STATUSTEXT" and self.is_from_target(msg):
-            self.statustexts.append(msg.text)
+            self.statustexts.extend(self._texts.feed(msg))
         for sub in self._subs:
             if sub.types is None or mtype in sub.types:
                 try:

@@ -275,6 +275,9 @@ class Autopilot(MissionExecution):
         elif b == "hold":
             self.kin.hold(None, ("hold",)) if not self.on_ground else self.kin.stop()
         elif b == "rtl":
+            if self.p.name == "px4":
+                self.sink.statustext(SEV_INFO, f"RTL: start return at {math.ceil(self.home[2] + u)}"
+                                     f" m ({math.ceil(u)} m above destination)\t")
             self.kin.goto((*self._rtl_point(e, n), u), ("rtl_approach", None))
         elif b == "land":
             self.kin.goto((e, n, 0.0), ("touchdown", None))

@@ -153,6 +153,8 @@ class MissionExecution(_Base):
             self._reached(seq)
             self._finish_mission()
         elif kind in ("land_approach", "rtl_approach"):
+            if kind == "rtl_approach" and seq is None and self.p.name == "px4":
+                self.sink.statustext(SEV_INFO, "RTL: land at destination\t")
             self.kin.goto((e, n, 0.0), ("touchdown", seq))
         elif kind == "touchdown":
             self.on_ground = True

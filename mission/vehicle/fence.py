@@ -32,7 +32,12 @@ position (a GPS glitch offsets only what is reported).
 Rally points (:func:`rtl_destination`): ArduCopter's RTL (the mode, a fence action, or a mission's
 RETURN_TO_LAUNCH) flies to the closest stored rally point, or home when it is closer and
 ``RALLY_INCL_HOME`` = 1 (default) or no rally point is within ``RALLY_LIMIT_KM`` (0.3 km) of the
-vehicle, and lands there (``AP_Rally::calc_best_rally_or_home_location``). PX4 returns home.
+vehicle, and lands there (``AP_Rally::calc_best_rally_or_home_location``). PX4's RTL mode
+(``RTL_TYPE``, default 0 on a multicopter: the closest of home and the rally points, no distance
+limit; 1 or 5 the closest rally point, never home; 2 and 4 follow the mission, here home,
+ignoring rally points; ``RTL::findRtlDestination``) says ``RTL: start return at A m (B m above
+destination)`` and, over the destination, ``RTL: land at destination`` (INFO). Both return at
+the altitude they are at (no climb to ``RTL_ALT`` / ``RTL_RETURN_ALT`` is simulated).
 """
 
 from __future__ import annotations
@@ -331,20 +336,27 @@ class FenceGuard:
 
 
 def rtl_destination(vehicle: Vehicle, here: tuple[float, float]) -> tuple[float, float]:
-    """Where RTL goes from ``here`` (east, north m from home): the closest stored rally point on
-    ArduPilot (module docstring), home otherwise (``(0, 0)``)."""
-    items = vehicle.geo.items[RALLY] if vehicle.personality.name == "ardupilot" else []
-    if not items:
-        return (0.0, 0.0)
+    """Where RTL goes from ``here`` (east, north m from home): the closest stored rally point,
+    by each stack's rule (module docstring), or home (``(0, 0)``)."""
+    items = vehicle.geo.items[RALLY]
     values = vehicle.param_server.values
+    px4 = vehicle.personality.name == "px4"
+    rtl_type = int(values.get("RTL_TYPE", 0)) if px4 else None
+    if not items:
+        return (float(here[0]), float(here[1])) if rtl_type == 5 else (0.0, 0.0)
+    if rtl_type in (2, 4):             # PX4's mission-path returns: rally points ignored
+        return (0.0, 0.0)
     home = vehicle.autopilot.home
     lat = np.array([it.x / 1e7 for it in items])
     lon = np.array([it.y / 1e7 for it in items])
     e, n, _ = pymap3d.geodetic2enu(lat, lon, np.full(lat.shape, home[2]), *home)
     d = np.hypot(e - here[0], n - here[1])
     k = int(np.argmin(d))
-    limit = float(values.get("RALLY_LIMIT_KM", 0.3)) * 1000.0
     from_home = float(np.hypot(*here))
+    if px4:                            # 1, 5: a rally point, never home; 0, 3: the closest
+        closer = rtl_type in (1, 5) or float(d[k]) < from_home
+        return (float(e[k]), float(n[k])) if closer else (0.0, 0.0)
+    limit = float(values.get("RALLY_LIMIT_KM", 0.3)) * 1000.0
     if limit > 0 and float(d[k]) > limit:
         return (0.0, 0.0)              # every rally point beyond RALLY_LIMIT_KM from here
     if float(values.get("RALLY_INCL_HOME", 1)) == 1 and not float(d[k]) < from_home:

@@ -55,7 +55,8 @@ _ALT_LIMIT = 2.0e6  # m: GLOBAL_POSITION_INT alt (mm) must fit an int32
 
 #: PX4's INT32 parameters and their defaults (the rest of its table is REAL32)
 PX4_INT_PARAMS = {**{f"PWM_MAIN_FUNC{n}": 100 + n for n in range(1, 5)},
-                  **{f"PWM_MAIN_FUNC{n}": 0 for n in range(5, 9)}, "GF_ACTION": 2}
+                  **{f"PWM_MAIN_FUNC{n}": 0 for n in range(5, 9)}, "GF_ACTION": 2,
+                  "RTL_TYPE": 0}
 
 
 def float32(value: float) -> float:

@@ -13,9 +13,11 @@ Recorded behaviour (``/work/shared/flightlogs``):
   MISSION_ITEM_REACHED streams the last reached seq (65535 before any), as recorded in
   ``arducopter-3-streams-requested.tlog``.
 - PX4 (``px4-sih-simple.tlog``) streams by default: HEARTBEAT, SYS_STATUS, EXTENDED_SYS_STATE,
-  MISSION_CURRENT at ~1 Hz, GLOBAL_POSITION_INT and SERVO_OUTPUT_RAW at ~45 Hz there (here
-  GLOBAL_POSITION_INT at ``position_rate * speedup`` Hz, 10..50 Hz, and SERVO_OUTPUT_RAW at
-  10 Hz), GPS_RAW_INT ~5 Hz, HOME_POSITION ~0.4 Hz; interval 0 restores these defaults.
+  MISSION_CURRENT at ~1 Hz, GLOBAL_POSITION_INT, ATTITUDE and SERVO_OUTPUT_RAW at ~45 Hz there
+  (here GLOBAL_POSITION_INT and ATTITUDE at ``position_rate * speedup`` Hz, 10..50 Hz, and
+  SERVO_OUTPUT_RAW at 10 Hz), GPS_RAW_INT ~5 Hz, VFR_HUD ~4 Hz, HOME_POSITION ~0.4 Hz; interval
+  0 restores these defaults. (Its other streams, ATTITUDE_QUATERNION, LOCAL_POSITION_NED,
+  the setpoints, ALTITUDE, BATTERY_STATUS, ..., are not simulated.)
 
 Default intervals are wall-clock seconds (a GCS's link timeouts keep their meaning at any
 speedup); the recorded SITL rates are simulated-time rates (SITL at speedup 5 sends 5 HEARTBEATs
@@ -40,6 +42,7 @@ SERVO_OUTPUT_RAW, MISSION_CURRENT, MISSION_ITEM_REACHED, GPS_GLOBAL_ORIGIN = 36,
 TIMESYNC, AUTOPILOT_VERSION, HOME_POSITION, EXTENDED_SYS_STATE = 111, 148, 242, 245
 ACTUATOR_OUTPUT_STATUS, RELAY_STATUS = 375, 376
 GPS2_RAW, SIMSTATE, EKF_STATUS_REPORT, ESTIMATOR_STATUS = 124, 164, 193, 230
+ATTITUDE, VFR_HUD = 30, 74
 TIMESYNC_SIM_PERIOD = 10.0  # s of simulated time between ArduPilot's TIMESYNC requests
 
 #: Messages this vehicle simulates but turns on only when asked for by id, although ArduPilot's
@@ -50,8 +53,9 @@ _BY_ID_ONLY = frozenset({GPS2_RAW, EKF_STATUS_REPORT})
 #: messages it turns on), :data:`~mission.link.stream_groups.ARDUPILOT_GROUPS` less
 #: :data:`_BY_ID_ONLY`: EXTENDED_STATUS (2) SYS_STATUS, MISSION_CURRENT, GPS_RAW_INT;
 #: RC_CHANNELS (3) SERVO_OUTPUT_RAW; POSITION (6) GLOBAL_POSITION_INT; EXTRA3 (12)
-#: RELAY_STATUS (4.5 and later). RAW_SENSORS (1), RAW_CONTROLLER (4), EXTRA1 (10) and EXTRA2
-#: (11): nothing (ATTITUDE, VFR_HUD, ... are not simulated). EXTENDED_SYS_STATE is in no group.
+#: RELAY_STATUS (4.5 and later); EXTRA1 (10) ATTITUDE; EXTRA2 (11) VFR_HUD. RAW_SENSORS (1) and
+#: RAW_CONTROLLER (4): nothing (their messages are not simulated). EXTENDED_SYS_STATE is in no
+#: group.
 DATA_STREAMS: dict[int, tuple[int, ...]] = {
     group: tuple(m for m in msgs if m not in _BY_ID_ONLY) for group, msgs in ARDUPILOT_GROUPS.items()}
 
@@ -74,8 +78,9 @@ def default_intervals(personality: Personality, *, streams: bool | None = None,
     if streams:
         out.update({SYS_STATUS: 1.0, EXTENDED_SYS_STATE: 1.0, MISSION_CURRENT: 1.0,
                     GLOBAL_POSITION_INT: 1.0 / position_hz})
-        if personality.name == "px4":
-            out.update({SERVO_OUTPUT_RAW: 0.1, GPS_RAW_INT: 0.2, HOME_POSITION: 2.5})
+        if personality.name == "px4":   # ATTITUDE at GLOBAL_POSITION_INT's rate, as recorded
+            out.update({SERVO_OUTPUT_RAW: 0.1, GPS_RAW_INT: 0.2, HOME_POSITION: 2.5,
+                        ATTITUDE: 1.0 / position_hz, VFR_HUD: 0.25})
     return out
 
 

@@ -21,17 +21,18 @@ MAVLink message set (common.xml, ardupilotmega.xml); PX4 ``ACTUATOR_OUTPUT_STATU
 
 from __future__ import annotations
 
+import math
 from typing import TYPE_CHECKING, Callable
 
 import pymap3d
 
 from mission.vehicle.actuators import PX4_OUTPUTS, px4_outputs
 from mission.vehicle.streams import (
-    ACTUATOR_OUTPUT_STATUS, AUTOPILOT_VERSION, EKF_STATUS_REPORT, ESTIMATOR_STATUS,
+    ACTUATOR_OUTPUT_STATUS, ATTITUDE, AUTOPILOT_VERSION, EKF_STATUS_REPORT, ESTIMATOR_STATUS,
     EXTENDED_SYS_STATE, GLOBAL_POSITION_INT, GPS2_RAW, SIMSTATE,
     GPS_GLOBAL_ORIGIN, GPS_RAW_INT, HEARTBEAT, HOME_POSITION, MISSION_CURRENT,
-    MISSION_ITEM_REACHED, RELAY_STATUS, SERVO_OUTPUT_RAW, SYS_STATUS, TIMESYNC, StreamScheduler,
-    default_intervals,
+    MISSION_ITEM_REACHED, RELAY_STATUS, SERVO_OUTPUT_RAW, SYS_STATUS, TIMESYNC, VFR_HUD,
+    StreamScheduler, default_intervals,
 )
 from mission.vehicle.personality import (
     MAV_STATE_ACTIVE, MAV_STATE_BOOT, MAV_STATE_STANDBY, MAV_SYS_STATUS_GEOFENCE,
@@ -77,6 +78,7 @@ class Telemetry:
             AUTOPILOT_VERSION: self.autopilot_version,
             GPS2_RAW: self.gps2_raw, EKF_STATUS_REPORT: self.ekf_status_report,
             ESTIMATOR_STATUS: self.estimator_status, SIMSTATE: self.simstate,
+            ATTITUDE: self.attitude, VFR_HUD: self.vfr_hud,
         }
         if self.ardupilot:  # FENCE_STATUS: asked for (MAV_CMD_SET_MESSAGE_INTERVAL), and at a new breach
             self.senders[FENCE_STATUS] = lambda: self.v.fence.send_status()
@@ -163,6 +165,27 @@ class Telemetry:
                                             int(round(lon * 1e7)), int(round(alt * 1000)),
                                             int(round(rel * 1000)), int(round(vn * 100)),
                                             int(round(ve * 100)), int(round(-vu * 100)), hdg)
+
+    def attitude(self) -> None:
+        """ATTITUDE (30): level (the kinematics fly constant-velocity legs: no tilt is
+        simulated), yaw along the last horizontal motion, in (-pi, pi] as both stacks send it."""
+        yaw = math.radians(self.ap.kin.heading)
+        yaw = yaw - 2 * math.pi if yaw > math.pi else yaw
+        self.v.mav.attitude_send(self._boot_ms, 0.0, 0.0, yaw, 0.0, 0.0, 0.0)
+
+    def vfr_hud(self) -> None:
+        """VFR_HUD (74): speed over ground (no wind, so also the airspeed), heading in whole
+        degrees, the hover throttle in the air (``MOT_THST_HOVER`` on ArduCopter, default 0.35;
+        ``MPC_THR_HOVER`` on PX4, default 0.5), altitude above mean sea level (both stacks'
+        default) and climb rate."""
+        _, _, alt, _ = self._fix()
+        ve, vn, vu = self.ap.kin.velocity
+        speed = math.hypot(ve, vn)
+        throttle = 0
+        if self.ap.armed and not self.ap.on_ground:
+            name, default = ("MOT_THST_HOVER", 0.35) if self.ardupilot else ("MPC_THR_HOVER", 0.5)
+            throttle = int(round(100 * float(self.v.param_server.values.get(name, default))))
+        self.v.mav.vfr_hud_send(speed, speed, int(self.ap.kin.heading) % 360, throttle, alt, vu)
 
     def gps_raw_int(self, receiver: int = 1) -> None:
         """GPS_RAW_INT: receiver 1 (ArduPilot's instance 0); GPS2_RAW with ``receiver`` 2."""
