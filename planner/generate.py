@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ._arrays import sorted_unique
 from .errors import RoadmapError
 from .roadmap_parse import DEFAULT_STAGE_COST
 from .roadmap_schema import no_gc
@@ -55,12 +56,6 @@ def _as_dict(name, p, tail, head, *, side, directed, stage_scale, stage_length, 
             "stage_cost": DEFAULT_STAGE_COST if stage_cost is None else stage_cost,
             "detections": detections, "attack_budget": attack_budget, "stop": stop,
             "directed": directed, "start": 1, "goal": n, "nodes": nodes, "edges": edges}
-
-
-def _sorted_unique(a: np.ndarray) -> np.ndarray:
-    """np.unique by sorting (numpy 2.4's np.unique took 4-6 s on 4e6 int64, this 0.05 s)."""
-    s = np.sort(a)
-    return s[np.r_[True, s[1:] != s[:-1]]] if len(s) else s
 
 
 def _unique_pairs(u: np.ndarray, v: np.ndarray, n: int, existing: np.ndarray | None = None):
@@ -232,7 +227,7 @@ def geometric_roadmap(n: int, *, k: int = 4, seed=0, stage_scale: float = 10.0,
     _, nb[tree.indices] = tree.query(p[tree.indices], k=k + 1)     # tree order: cache-friendly
     u = np.repeat(np.arange(n), k)
     v = nb[:, 1:].reshape(-1)
-    key = _sorted_unique(np.minimum(u, v) * n + np.maximum(u, v))
+    key = sorted_unique(np.minimum(u, v) * n + np.maximum(u, v))
     tail, head = key // n, key % n
     tail, head = tail[tail != head], head[tail != head]
     graph = coo_matrix((np.ones(len(tail), np.int8), (tail, head)), shape=(n, n))

@@ -37,6 +37,7 @@ import time
 
 import numpy as np
 
+from ._arrays import sorted_unique
 from .costgraph import CostGraph
 from .errors import MetaGameError, SolverLimitError
 from .flow import finish_flow
@@ -128,7 +129,7 @@ class _Network:
             self.nodes = np.arange(g.n_nodes)
             ti, hi, self.s, self.t = at, ah, g.source, g.target
         else:                                  # renumber to the nodes the arcs touch
-            self.nodes = np.unique(np.concatenate([at, ah, [g.source, g.target]]))
+            self.nodes = sorted_unique(np.concatenate([at, ah, [g.source, g.target]]))
             ti, hi = np.searchsorted(self.nodes, at), np.searchsorted(self.nodes, ah)
             self.s = int(np.searchsorted(self.nodes, g.source))
             self.t = int(np.searchsorted(self.nodes, g.target))

@@ -25,6 +25,7 @@ from functools import cached_property
 
 import numpy as np
 
+from ._arrays import sorted_unique
 from ._lazy import csgraph, sparse as sp
 from .errors import MetaGameError
 
@@ -138,7 +139,7 @@ class ArcIndex:
             keep = arcs[g.arc_tail[arcs] != g.arc_head[arcs]]
         tail, head = g.arc_tail[keep], g.arc_head[keep]
         if compress:
-            self.nodes = np.unique(np.concatenate([tail, head, [g.source, g.target]]))
+            self.nodes = sorted_unique(np.concatenate([tail, head, [g.source, g.target]]))
             tail = np.searchsorted(self.nodes, tail)
             head = np.searchsorted(self.nodes, head)
             n = self.nodes.size
@@ -230,7 +231,7 @@ class ShortestPathOracle:
         if edges is not None and len(edges):
             edges = np.asarray(edges, dtype=np.int64)
             w = dict(zip(edges.tolist(), np.asarray(weights, dtype=float).tolist()))
-            groups = np.unique(ix.edge_groups[:, edges].ravel())
+            groups = sorted_unique(ix.edge_groups[:, edges])
             groups = groups[groups >= 0]
             saved = (groups, self.data[groups].copy(), self.best[groups].copy())
             multi = ix.is_multi[groups]

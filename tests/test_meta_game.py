@@ -273,3 +273,14 @@ def test_double_oracle_round_limit_keeps_certified_bounds():
     assert full.status == 0 and full.rounds > 1
     with pytest.raises(MetaGameError, match="max_rounds"):
         solve_meta_game(g, solver="double-oracle", max_rounds=0)
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.lists(st.integers(-5, 40), max_size=60))
+def test_sorted_unique_is_np_unique(values):
+    from planner._arrays import sorted_unique
+
+    a = np.array(values, dtype=np.int64)
+    got = sorted_unique(a)
+    assert got.dtype == a.dtype and got.tolist() == np.unique(a).tolist()
+    assert sorted_unique(a.reshape(-1, 1) if len(a) else a).tolist() == np.unique(a).tolist()

@@ -147,9 +147,11 @@ def test_plan_imports_no_vehicle_batch_or_rerun():
     assert p.returncode == 0, p.stderr[-2000:]
     loaded = set(json.loads(p.stderr.strip().splitlines()[-1]))
     assert "mission.cli.plan" in loaded and "planner.route" in loaded
-    heavy = sorted(m for m in loaded if m.startswith(("mission.vehicle", "mission.batch", "rerun",
-                                                      "pymavlink", "mavsdk", "scipy")))
-    assert heavy == []      # scipy too: a small roadmap's solve is pure Python (0.4 s saved)
+    heavy = sorted(m for m in loaded if m == "numpy.ma" or m.startswith((
+        "mission.vehicle", "mission.batch", "rerun", "pymavlink", "mavsdk", "scipy", "numpy.ma.")))
+    # scipy too: a small roadmap's solve is pure Python (0.4 s saved); numpy.ma, which
+    # np.unique's first call imports (planner._arrays.sorted_unique instead)
+    assert heavy == []
 
 
 def test_old_module_paths_still_import_with_a_deprecation_warning():
