@@ -37,6 +37,7 @@ from pymavlink import mavutil
 
 import test_vehicle
 from mission.link.param import param_name
+from mission.vehicle.gnss import GnssOptions
 from mission.vehicle.sim import Vehicle
 
 pytestmark = pytest.mark.timeout(90)
@@ -255,6 +256,21 @@ def test_hud_streams_asked_by_group_agree_with_the_position_in_flight():
     for a, pos in att:
         assert a.roll == 0 and a.pitch == 0
         assert math.degrees(a.yaw) == pytest.approx(pos.hdg / 100, abs=1)
+
+
+@pytest.mark.parametrize("second", [False, True])
+def test_ardupilot_groups_carry_what_it_simulates(second):
+    """As ArduCopter SITL answers REQUEST_DATA_STREAM: SIMSTATE in EXTRA1, EKF_STATUS_REPORT in
+    EXTRA3, and GPS2_RAW in EXTENDED_STATUS only while a second receiver exists
+    (``AP_GPS::send_mavlink_gps2_raw`` sends nothing without one)."""
+    params = {"SIM_GPS2_ENABLE": 1.0, "GPS2_TYPE": 1.0} if second else {}
+    with vehicle(speedup=1.0, gnss=GnssOptions(), params=params) as (v, g):
+        for group in (2, 10, 12):                     # EXTENDED_STATUS, EXTRA1, EXTRA3
+            g.c.mav.request_data_stream_send(1, 1, group, 5, 1)
+        collect(g, 0.3)
+        seen = {m.get_type() for m in collect(g, 1.0)}
+    assert {"SIMSTATE", "EKF_STATUS_REPORT", "ATTITUDE", "GPS_RAW_INT", "SYS_STATUS"} <= seen
+    assert ("GPS2_RAW" in seen) == second
 
 
 def test_streams_by_default_option_overrides_the_personality():

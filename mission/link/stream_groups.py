@@ -23,16 +23,18 @@ POSITION, EXTRA1, EXTRA2, EXTRA3 = 6, 10, 11, 12
 
 #: MAV_DATA_STREAM id -> the messages of the group that are asked for by group here (ArduCopter's
 #: ``STREAM_*_msgs``; RELAY_STATUS is in EXTRA3 from ArduPilot 4.5 on): what this project's
-#: ground station asks for, and the HUD's ATTITUDE (EXTRA1) and VFR_HUD (EXTRA2) that
-#: QGroundControl and MAVProxy ask for. RAW_SENSORS and RAW_CONTROLLER hold nothing simulated
-#: (SIMSTATE, in EXTRA1, only by id); EXTENDED_SYS_STATE is in no group.
+#: ground station asks for, the HUD's ATTITUDE (EXTRA1) and VFR_HUD (EXTRA2) that QGroundControl
+#: and MAVProxy ask for, and what the embedded vehicle simulates of the rest: GPS2_RAW (sent
+#: only while a second receiver exists, as ``AP_GPS::send_mavlink_gps2_raw``), SITL's SIMSTATE
+#: (EXTRA1) and EKF_STATUS_REPORT (EXTRA3). RAW_SENSORS and RAW_CONTROLLER hold nothing
+#: simulated; EXTENDED_SYS_STATE is in no group.
 ARDUPILOT_GROUPS: dict[int, tuple[int, ...]] = {
     RAW_SENSORS: (),
     EXTENDED_STATUS: (1, 42, 24, 124),     # SYS_STATUS, MISSION_CURRENT, GPS_RAW_INT, GPS2_RAW
     RC_CHANNELS: (36,),                    # SERVO_OUTPUT_RAW
     RAW_CONTROLLER: (),
     POSITION: (33,),                       # GLOBAL_POSITION_INT
-    EXTRA1: (30,),                         # ATTITUDE
+    EXTRA1: (30, 164),                     # ATTITUDE, SIMSTATE
     EXTRA2: (74,),                         # VFR_HUD
     EXTRA3: (193, 376),                    # EKF_STATUS_REPORT, RELAY_STATUS
 }

@@ -45,19 +45,14 @@ GPS2_RAW, SIMSTATE, EKF_STATUS_REPORT, ESTIMATOR_STATUS = 124, 164, 193, 230
 ATTITUDE, VFR_HUD = 30, 74
 TIMESYNC_SIM_PERIOD = 10.0  # s of simulated time between ArduPilot's TIMESYNC requests
 
-#: Messages this vehicle simulates but turns on only when asked for by id, although ArduPilot's
-#: groups hold them (documented choice: its REQUEST_DATA_STREAM answer is kept as it was): GPS2_RAW
-#: (EXTENDED_STATUS) and EKF_STATUS_REPORT (EXTRA3); likewise SIMSTATE (EXTRA1, not in the table).
-_BY_ID_ONLY = frozenset({GPS2_RAW, EKF_STATUS_REPORT})
 #: ArduCopter's REQUEST_DATA_STREAM groups as this vehicle answers them (MAV_DATA_STREAM id -> the
-#: messages it turns on), :data:`~mission.link.stream_groups.ARDUPILOT_GROUPS` less
-#: :data:`_BY_ID_ONLY`: EXTENDED_STATUS (2) SYS_STATUS, MISSION_CURRENT, GPS_RAW_INT;
-#: RC_CHANNELS (3) SERVO_OUTPUT_RAW; POSITION (6) GLOBAL_POSITION_INT; EXTRA3 (12)
-#: RELAY_STATUS (4.5 and later); EXTRA1 (10) ATTITUDE; EXTRA2 (11) VFR_HUD. RAW_SENSORS (1) and
-#: RAW_CONTROLLER (4): nothing (their messages are not simulated). EXTENDED_SYS_STATE is in no
-#: group.
-DATA_STREAMS: dict[int, tuple[int, ...]] = {
-    group: tuple(m for m in msgs if m not in _BY_ID_ONLY) for group, msgs in ARDUPILOT_GROUPS.items()}
+#: messages it turns on): :data:`~mission.link.stream_groups.ARDUPILOT_GROUPS`, EXTENDED_STATUS (2)
+#: SYS_STATUS, MISSION_CURRENT, GPS_RAW_INT, GPS2_RAW (sent only with a second receiver);
+#: RC_CHANNELS (3) SERVO_OUTPUT_RAW; POSITION (6) GLOBAL_POSITION_INT; EXTRA1 (10) ATTITUDE,
+#: SIMSTATE; EXTRA2 (11) VFR_HUD; EXTRA3 (12) EKF_STATUS_REPORT, RELAY_STATUS (4.5 and later).
+#: RAW_SENSORS (1) and RAW_CONTROLLER (4): nothing (their messages are not simulated).
+#: EXTENDED_SYS_STATE is in no group.
+DATA_STREAMS: dict[int, tuple[int, ...]] = dict(ARDUPILOT_GROUPS)
 
 
 def default_intervals(personality: Personality, *, streams: bool | None = None,
