@@ -249,7 +249,9 @@ def test_batch_calibrates_then_plans_with_the_measured_cost(tmp_path, monkeypatc
     batch = {"job": [
         {"name": "plan", "action": "plan", "roadmap": str(_MISSIONS / "simple.json"),
          "stage_cost_from": "c/costs.json"},
-        {"name": "cal", "action": "calibrate", "leg": 30.0, "runs": 2, "speedup": 60.0,
+        # a 120 m leg: 12 s of flight, 0.2 s wall at x60, so that a relay switch slowed by CPU
+        # load (tens of ms) leaves most of a defended leg defended
+        {"name": "cal", "action": "calibrate", "leg": 120.0, "runs": 2, "speedup": 60.0,
          "costs": "c/costs.json", "vehicle": {"defend_speed_factor": 0.5}}]}
     os.makedirs("c")
     res = run_batch(parse_batch(batch, base_dir=str(tmp_path)), workers=0, out=str(tmp_path / "o"))
