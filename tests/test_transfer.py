@@ -293,13 +293,28 @@ def test_opaque_id_kept_from_mission_ack(vehicle):
         assert len(download(link)) == 3 and link.plan_ids == {0: 0xDEADBEEF}   # from MISSION_COUNT
 
 
-@pytest.mark.parametrize("vehicle", [{"first_request": 9}], indirect=True)
+@pytest.mark.parametrize("vehicle", [{"first_request": 9, "item_retries": 0}], indirect=True)
 def test_request_beyond_the_mission_is_a_protocol_error(vehicle):
+    """Only requests beyond the mission, nothing of this transfer by the deadline: the vehicle's
+    fault, said at the first deadline (no MISSION_COUNT re-sends)."""
     with open_link(vehicle.url) as link:
+        t0 = time.perf_counter()
         with pytest.raises(TransferError, match=r"^mission upload failed: PROTOCOL_ERROR \(the vehicle requested "
                                                 r"item 9 of a 4-item mission\)$") as ei:
-            upload(link, make_items(4))
+            upload(link, make_items(4), timeout=0.3)
+        assert time.perf_counter() - t0 < 2.0                   # one deadline, not 6
     assert ei.value.result == MissionResult.PROTOCOL_ERROR
+
+
+@pytest.mark.parametrize("vehicle", [{"first_request": 9}], indirect=True)
+def test_a_stray_request_beyond_the_mission_then_the_right_ones_uploads(vehicle):
+    """A request of an earlier, abandoned transfer can cross the new MISSION_COUNT (seen under
+    CPU load after a stalled upload); ignored, as MAVSDK does, when the vehicle then asks for
+    this transfer's items (this vehicle re-requests item 0 after its own 50 ms)."""
+    with open_link(vehicle.url) as link:
+        res = upload(link, make_items(4))
+    assert res.ok and res.verified and res.items == 4
+    assert compare_items(make_items(4), [message_to_item(m) for m in vehicle.mission]) == []
 
 
 def test_empty_upload_clears_the_mission(vehicle):

@@ -132,6 +132,10 @@ class Machine:
     def progress(self) -> tuple[int, int]:
         return 0, 0
 
+    def give_up(self) -> bool:
+        """Whether to end at a deadline without re-sending (the vehicle is at fault)."""
+        return False
+
     def on_timeout(self) -> None:
         self.finish(MissionResult.TIMEOUT, "timeout")
 
@@ -157,7 +161,7 @@ class Machine:
                 with self.lock:
                     if self.done.is_set() or time.monotonic() < self.deadline:
                         continue
-                    if self.left <= 0:
+                    if self.left <= 0 or self.give_up():
                         self.on_timeout()
                         break
                     self.left -= 1
@@ -225,6 +229,7 @@ class Upload(Machine):
         self.nack: MissionResult | None = None
         self.stale_acks = 0
         self.ack_missing = False
+        self.stray: int | None = None      # an out-of-range seq requested since the last good one
 
     def attach(self, sub: Any) -> None:
         if self.fast:
@@ -258,8 +263,12 @@ class Upload(Machine):
     def _request(self, seq: int, legacy: bool) -> None:
         """Answer a request for ``seq`` (call with ``lock`` held)."""
         if not 0 <= seq < self.n:
-            self.finish(MissionResult.PROTOCOL_ERROR, f"the vehicle requested item {seq} of a {self.n}-item mission")
+            # a late request of an earlier, abandoned transfer (it crossed our MISSION_COUNT) is
+            # ignored, as MAVSDK does; if no request of this transfer follows before the next
+            # deadline, the vehicle is at fault (give_up)
+            self.stray = seq
             return
+        self.stray = None
         if legacy:
             self.legacy += 1
         if self.answered[seq]:
@@ -292,7 +301,14 @@ class Upload(Machine):
                 return
             self._request(int(msg.seq), mtype == "MISSION_REQUEST")
 
+    def give_up(self) -> bool:
+        return self.stray is not None
+
     def on_timeout(self) -> None:
+        if self.stray is not None:
+            self.finish(MissionResult.PROTOCOL_ERROR,
+                        f"the vehicle requested item {self.stray} of a {self.n}-item mission")
+            return
         hint = self.link.silence_hint()
         hint = f" ({hint})" if hint else ""
         if self.highest < 0:
