@@ -191,7 +191,7 @@ def unlimited_path(n: int, tail: np.ndarray, head: np.ndarray, forward: np.ndarr
 
 
 def _dinic(n: int, tail: np.ndarray, head: np.ndarray, forward: np.ndarray, backward: np.ndarray,
-             source: int, sink: int, eps: float = 0.0) -> tuple[float, np.ndarray]:
+           source: int, sink: int, eps: float = 0.0) -> tuple[float, np.ndarray]:
     """:func:`max_flow` on floats in pure Python (small networks: no scipy import): Dinic's
     BFS levels, then blocking flows by depth-first search with current-arc pointers, until the
     sink is unreachable (Ahuja, Magnanti, Orlin, Sec. 7.4)."""

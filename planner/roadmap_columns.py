@@ -11,7 +11,7 @@ import itertools
 
 import numpy as np
 
-__all__ = ["RecordTable", "IdLookup", "attribute_column"]
+__all__ = ["RecordTable", "IdLookup", "attribute_column", "integer_ids"]
 
 
 def attribute_column(name: str):
@@ -29,6 +29,19 @@ def attribute_column(name: str):
 
 
 _COLUMN_GETTERS: dict = {}
+
+
+def integer_ids(ids, kinds: set | None = None) -> np.ndarray | None:
+    """The node ids as int64 when every one is an integer (Python or numpy, not a bool) that
+    fits, else None; ``kinds`` is the set of their types when the caller has it."""
+    kinds = set(map(type, ids)) if kinds is None else kinds
+    if not ids or not all(issubclass(k, (int, np.integer)) and not issubclass(k, (bool, np.bool_))
+                          for k in kinds):
+        return None
+    try:
+        return np.array(ids, dtype=np.int64)
+    except OverflowError:
+        return None
 
 
 class RecordTable:
@@ -81,13 +94,8 @@ class IdLookup:
         self._index: dict | None = None
         self.first = None
         self.sorted = None
-        self.array = None        # the ids as int64, when every id is an int that fits
-        if ids and (set(map(type, ids)) if kinds is None else kinds) == {int}:
-            try:
-                arr = np.array(ids, dtype=np.int64)
-            except OverflowError:
-                return
-            self.array = arr
+        self.array = arr = integer_ids(ids, kinds)   # the ids as int64, when they all are
+        if arr is not None:
             if (np.diff(arr) == 1).all():
                 self.first = int(arr[0])
             else:

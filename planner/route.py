@@ -19,6 +19,7 @@ from .costgraph import CostGraph
 from .edge_game import EdgeGameResult, edge_game_table, solve_edge_game
 from .meta_game import MetaGameResult, solve_meta_game
 from .roadmap import Roadmap
+from .roadmap_columns import integer_ids
 
 __all__ = ["EdgeCosts", "SampledPath", "SecureRoute", "edge_costs", "seed_streams", "solve"]
 
@@ -159,11 +160,8 @@ class SecureRoute:
         head = jsonio.dumps({k: doc[k] for k in keys[:cut]})
         tail = jsonio.dumps({k: doc[k] for k in keys[cut + 1:]})
         yield head[:-1] + b',"edges":['
-        first = True
-        for piece in self._edge_records(chunk):
-            if piece:
-                yield piece if first else b"," + piece
-                first = False
+        for i, piece in enumerate(self._edge_records(chunk)):
+            yield b"," + piece if i else piece
         yield b"]," + tail[1:]
 
     def _edge_records(self, chunk: int):
@@ -181,7 +179,7 @@ class SecureRoute:
     def _ids(self) -> np.ndarray | list:
         """The node ids for JSON: an int64 array when all are integers (gathered in numpy),
         else a list of plain Python values."""
-        numbers = _int_ids(self.roadmap.node_ids)
+        numbers = integer_ids(self.roadmap.node_ids)
         return numbers if numbers is not None else [_plain(x) for x in self.roadmap.node_ids]
 
     def _edge_columns(self, lo: int, hi: int, ids) -> tuple[list, ...]:
@@ -224,17 +222,6 @@ class SecureRoute:
 #: the keys of each ``edges`` record of ``plan --json``, in order
 EDGE_JSON_KEYS = ("from", "to", "stages", "attacked_cost", "nominal_cost", "use_probability",
                   "attack_probability")
-
-
-def _int_ids(ids) -> np.ndarray | None:
-    """The node ids as an int64 array when every one is an integer (not a bool), else None."""
-    if not all(issubclass(k, (int, np.integer)) and not issubclass(k, (bool, np.bool_))
-               for k in set(map(type, ids))):
-        return None
-    try:
-        return np.array(ids, dtype=np.int64)
-    except OverflowError:
-        return None
 
 
 def _plain(x):

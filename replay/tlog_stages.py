@@ -24,15 +24,14 @@ from __future__ import annotations
 
 import collections
 import math
-import re
 from dataclasses import replace
 from typing import Any
 
 import numpy as np
 
 from mission.flight.records import FlightEvent, StageDecision
+from mission.flight.vehicle_reports import ReportReader
 from mission.link.items import NAV_LOITER_UNLIM
-from mission.link.statustext import TextChunks
 from mission.flight.progress import ProgressRules, noticed_silence
 
 from .tlog_commands import CommandBook
@@ -42,7 +41,6 @@ from .tlog_outputs import EXTERNAL_SWITCH, stage_output
 
 __all__ = ["StageRebuilder"]
 
-_REPORT = re.compile(r"^(ATTACK|DETECTED) seq=(\d+)")
 _ARMED = 128
 _NAN = math.nan
 OFF_LEG_NOTE = 50.0        # m: as the live scheduler, a note when a stage starts off its leg
@@ -83,7 +81,7 @@ class StageRebuilder(CommandBook, ProgressRules):
         self.last_seq = max(self.seq_of) if self.seq_of else -1
         self.decisions: dict[int, StageDecision] = {}
         self.flags: dict[int, set] = collections.defaultdict(set)
-        self._texts = TextChunks()                      # STATUSTEXT chunks -> texts
+        self._reports = ReportReader()                  # attacks, detections, texts
         self.l = [0] * len(mission.edges)
         self.stopped = [False] * len(mission.edges)
         self.next_idx, self.open_idx = 0, None
@@ -245,19 +243,12 @@ class StageRebuilder(CommandBook, ProgressRules):
             self._on_current(int(msg.seq), int(getattr(msg, "mission_state", 0) or 0))
         elif mtype == "MISSION_ITEM_REACHED":
             self._on_reached(int(msg.seq))
-        elif mtype == "STATUSTEXT":
-            for text in self._texts.feed(msg):          # chunks joined, as the live scheduler
-                hit = _REPORT.match(text)
-                if hit:
-                    self._on_report(hit.group(1), int(hit.group(2)))
+        elif mtype in ("STATUSTEXT", "NAMED_VALUE_INT"):   # read as the live scheduler does
+            for kind, value in self._reports.feed(msg):
+                if kind == "STATUSTEXT":
+                    self.event("STATUSTEXT", value)
                 else:
-                    self.event("STATUSTEXT", text)
-        elif mtype == "NAMED_VALUE_INT":
-            name = msg.name.rstrip("\x00") if isinstance(msg.name, str) else \
-                msg.name.decode(errors="replace").rstrip("\x00")
-            kind = {"ATTACK": "ATTACK", "DETECT": "DETECTED"}.get(name)
-            if kind is not None:
-                self._on_report(kind, int(msg.value))
+                    self._on_report(kind, value)
         elif mtype == "HEARTBEAT":
             self._on_heartbeat(bool(msg.base_mode & _ARMED))
         elif mtype == "COMMAND_ACK":

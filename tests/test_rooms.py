@@ -25,10 +25,10 @@ ALLOWED = {
                     "mission.batch", "mission"},
 }
 #: the only modules of other rooms that replay reads: the records, the rules shared with the live
-#: scheduler (progress, the stage costs of stage_plan, STATUSTEXT chunks), the mission model and
+#: scheduler (progress, the stage costs of stage_plan, the vehicle's reports), the mission model and
 #: its files
 REPLAY_READS = {"mission.flight.records", "mission.flight.progress", "mission.flight.stage_plan",
-                "mission.link.items", "mission.link.statustext",
+                "mission.link.items", "mission.flight.vehicle_reports",
                 "mission.link.files", "mission.link.plan_file", "mission.link.output_watch"}
 
 

@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import collections
 import math
-import re
 import threading
 import time
 from dataclasses import replace
@@ -43,8 +42,8 @@ from typing import Any, Callable
 from planner.errors import LinkError
 
 from mission.flight.records import FlightEvent, StageDecision, notify
+from mission.flight.vehicle_reports import ReportReader
 from mission.link.items import NAV_LOITER_UNLIM
-from mission.link.statustext import TextChunks
 from mission.flight.stages import ScheduleOutcome, StageBook, noticed_silence
 from mission.flight.switching import Switching
 from mission.flight.stage_plan import decide, draw_uniforms, stage_keys
@@ -54,7 +53,6 @@ __all__ = ["Scheduler", "ScheduleOutcome"]
 #: what the scheduler reads (a caller buffering them before the scheduler exists: :meth:`backfill`)
 TYPES = _TYPES = frozenset({"MISSION_CURRENT", "MISSION_ITEM_REACHED", "GLOBAL_POSITION_INT", "STATUSTEXT",
                     "NAMED_VALUE_INT", "HEARTBEAT"})
-_REPORT = re.compile(r"^(ATTACK|DETECTED) seq=(\d+)")
 _ARMED = 128
 _IN_PROGRESS = 5     # MAV_RESULT_IN_PROGRESS: the command runs on, the wait goes on
 _NAN = math.nan
@@ -103,7 +101,7 @@ class Scheduler(Switching, StageBook):
         self.route, self.mission, self.rm = route, mission, route.roadmap
         self.watch, self._closed_at, self._unconfirmed_flagged = watch, {}, False
         self._skip_n = 0   # .tlog records up to this one were handled by backfill()
-        self._texts = TextChunks()                      # STATUSTEXT chunks -> texts
+        self._reports = ReportReader()                  # attacks, detections, texts
         self.stage_hook = stage_hook
         self.live, self.bake, self.observer = bool(live), bake, observer
         self.t0 = time.monotonic() if t0 is None else float(t0)
@@ -311,18 +309,12 @@ class Scheduler(Switching, StageBook):
                 self._start_end()
                 loiter = self.mission.items[-1].command == NAV_LOITER_UNLIM
                 self._finish(True, "loitering at the goal" if loiter else f"{self.mission.end} complete")
-        elif t == "STATUSTEXT":
-            for text in self._texts.feed(m):            # long texts come in chunks (PX4)
-                hit = _REPORT.match(text)
-                if hit:
-                    self._on_report(hit.group(1), int(hit.group(2)))
+        elif t in ("STATUSTEXT", "NAMED_VALUE_INT"):
+            for kind, value in self._reports.feed(m):
+                if kind == "STATUSTEXT":
+                    self.event("STATUSTEXT", value)
                 else:
-                    self.event("STATUSTEXT", text)
-        elif t == "NAMED_VALUE_INT":
-            name = m.name.rstrip("\x00") if isinstance(m.name, str) else m.name.decode().rstrip("\x00")
-            kind = {"ATTACK": "ATTACK", "DETECT": "DETECTED"}.get(name)
-            if kind is not None:
-                self._on_report(kind, int(m.value))
+                    self._on_report(kind, value)
         elif t == "HEARTBEAT":
             self._on_heartbeat(bool(m.base_mode & _ARMED))
         if self.countermeasure is not None and t in self.countermeasure.types:
