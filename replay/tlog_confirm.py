@@ -13,23 +13,18 @@ others). A missed stage is not judged; with nothing that reports the output
 
 Here the same watch holds the log's reports (:func:`report_watch`: the vehicle's own messages,
 stamped at their arrival, with the output channel mapped when the flight started) and the same
-rule runs over the rebuilt stages (:func:`confirm_stages`), with the instants the log holds:
+rule runs over the rebuilt stages (:func:`confirm_stages`), on the same instants, which the live
+scheduler takes from the stamps the link gave the messages (the .tlog's), never from when its
+loop handled them:
 
-- the start (the decision): the live scheduler reads its clock for the stage's decision just
-  before it sends the stage's command, so a stage we commanded starts at that command's first
-  send (the live decision is a fraction of a millisecond earlier: its observer's ``on_stage``
-  comes in between); a stage without a command of ours (baked: the mission's DO item) at the
-  arrival of the message that opened it (the rebuilt ``t``; the live scheduler takes it from its
-  queue a moment later);
+- the start: the first send of the stage's command; a stage without a command of ours (baked:
+  the mission's DO item) at the arrival of the message that opened it (the rebuilt ``t``);
 - the close: the arrival of the message that closed the stage (the end of the log for a stage
   still open); ``detected`` as booked then, and at the end for the second judgement;
-- the end of the flight: the live scheduler judges when it is done, so a report after the
-  rebuilt flight's end does not count.
+- the end of the flight: the arrival of the message that ended it (``done_at``), so a report
+  after it does not count.
 
-The report arrival times are the same instants on both sides (the .tlog stamp and the watch's
-are taken on the link's reader thread, one after the other), so the latencies agree to about a
-millisecond. What the log cannot say is whether a report that arrived between the live decision
-and its command's send (an output already in the commanded state) came before the decision.
+So the live record and the rebuilt one agree however late a busy machine handles a message.
 """
 
 from __future__ import annotations

@@ -17,9 +17,9 @@ import pytest
 from PIL import Image
 
 try:
-    from test_tlog import latency_agrees, output_reports
+    from test_tlog import latency_agrees
 except ImportError:  # pragma: no cover
-    from tests.test_tlog import latency_agrees, output_reports
+    from tests.test_tlog import latency_agrees
 
 pytestmark = pytest.mark.timeout(180)
 
@@ -70,11 +70,10 @@ def test_tlog_replay_gives_the_flight_fly_reported(flown):
             else:
                 assert b[key] == a[key], (a["seq"], key)
     # switch latencies (JSON null: none) within test_tlog.LATENCY_TOL (see there)
-    reports, sends = output_reports(str(tlog), live["actuator"])
     for a, b in zip(live["stages"], flight["stages"]):
         assert (a["switch_latency"] is None) == (b["switch_latency"] is None), a["seq"]
         if a["switch_latency"] is not None:
-            assert latency_agrees(SimpleNamespace(**a), SimpleNamespace(**b), reports, sends), \
+            assert latency_agrees(SimpleNamespace(**a), SimpleNamespace(**b)), \
                 (a["seq"], a["switch_latency"], b["switch_latency"])
     assert flight["cost"] == pytest.approx(live["cost"])
     assert flight["completed"] == live["completed"] and flight["backend"] == "tlog"

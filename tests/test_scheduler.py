@@ -399,7 +399,7 @@ def test_missed_stages_link_loss_and_late_stage(simple):
     feed_all(sched, link, [hb(True), mc(s[0]), mc(s[2])])  # MISSION_CURRENT for s[1] lost
     assert sched.decisions[1].missed and "MISSION_CURRENT not received" in sched.decisions[1].note
     assert sched.decisions[1].command is None
-    sched._last_rx = time.monotonic() - 1.0  # silence
+    sched._wall_rx = sched._attach_wall = time.time() - 1.0  # silence: the last arrival 1 s ago
     sched.poll()
     assert sched.lost_at is not None and sched.events[-1].kind == "LINK_LOST"
     n_sent = len(link.sent)

@@ -47,14 +47,11 @@ FIELDS = ("path_index", "edge", "edge_nodes", "stage", "seq", "detections", "def
 KINDS = ("ATTACK", "DETECTED", "STOP", "MISSED", "REACHED", "COMPLETE", "INCOMPLETE",
          "COMMAND_FAILED", "END_OFF", "LINK_LOST", "LINK_RESTORED", "ARMED", "DISARMED",
          "UNCONFIRMED")
-#: switch_latency, live against rebuilt: within 20 ms. Both end at the same report's arrival
-#: (the .tlog's wall-clock stamp and the live watch's time.monotonic() are taken one after the
-#: other on the link's reader thread); both start at the live decision, which the scheduler
-#: takes on its own clock between the arrival of the stage's MISSION_CURRENT and the send of its
-#: command, and which the log does not hold (the rebuild takes the send: about a millisecond
-#: off, more on a loaded machine). Where a report already showing the commanded state arrived in
-#: that gap, the log cannot say whether it came before the decision (latency_agrees).
-LATENCY_TOL = 0.020
+#: switch_latency, live against rebuilt: the same to a microsecond. Both sides judge on the same
+#: instants, the stamps the link gave the messages on its reader thread, which the .tlog records
+#: hold (the stage's command's first send, the reports' arrivals), never on when a loop handled
+#: a message; only the float subtraction from another origin differs.
+LATENCY_TOL = 1e-6
 _SWITCHES = (181, 183, 187)          # DO_SET_RELAY, DO_SET_SERVO, DO_SET_ACTUATOR
 
 
@@ -80,19 +77,9 @@ def output_reports(tlog: str, actuator: str) -> tuple[list, list]:
     return reports, sends
 
 
-def latency_agrees(live, rebuilt, reports: list, sends: list) -> bool:
-    """The live and the rebuilt switch_latency of a stage agree within LATENCY_TOL, or the log
-    cannot tell which report came first after the live decision: one already showing the
-    commanded state arrived within the decision's window (from the stage's MISSION_CURRENT,
-    the rebuilt ``t``, to its command's send, at least LATENCY_TOL: a baked stage has no
-    command); one side may then count that one, the other the next one showing it."""
-    diff = abs(live.switch_latency - rebuilt.switch_latency)
-    if diff <= LATENCY_TOL:
-        return True
-    lo = rebuilt.t
-    hi = max([lo + LATENCY_TOL] + [t for t in sends if lo <= t <= lo + 0.5][:1])
-    shows = [t for t, on in reports if on == live.defend and t >= lo]
-    return len(shows) > 1 and shows[0] <= hi and diff <= shows[1] - shows[0] + LATENCY_TOL
+def latency_agrees(live, rebuilt) -> bool:
+    """The live and the rebuilt switch_latency of a stage agree within LATENCY_TOL."""
+    return abs(live.switch_latency - rebuilt.switch_latency) <= LATENCY_TOL
 
 
 @pytest.fixture(scope="module")
@@ -116,10 +103,9 @@ def assert_same_flight(live, rebuilt, tlog: str | None = None):
         assert math.isnan(b.draw)                    # the scheduler's uniforms are not on the wire
         assert math.isnan(b.switch_latency) == math.isnan(a.switch_latency), a.seq
     if tlog is not None:
-        reports, sends = output_reports(tlog, live.actuator)
         bad = [(a.seq, a.switch_latency, b.switch_latency)
                for a, b in zip(live.stages, rebuilt.stages)
-               if math.isfinite(a.switch_latency) and not latency_agrees(a, b, reports, sends)]
+               if math.isfinite(a.switch_latency) and not latency_agrees(a, b)]
         assert not bad, bad
     key = lambda r: [(e.kind, e.seq, e.path_index, e.stage) for e in r.events if e.kind in KINDS]
     assert key(rebuilt) == key(live)

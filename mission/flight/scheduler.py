@@ -43,6 +43,7 @@ from planner.errors import LinkError
 
 from mission.flight.records import FlightEvent, StageDecision, notify
 from mission.flight.vehicle_reports import ReportReader
+from mission.link.io import tlog_time
 from mission.link.items import NAV_LOITER_UNLIM
 from mission.flight.stages import ScheduleOutcome, StageBook, noticed_silence
 from mission.flight.switching import Switching
@@ -99,7 +100,15 @@ class Scheduler(Switching, StageBook):
                  stage_hook: Callable[[Any, bool], list] | None = None, watch: Any = None,
                  countermeasure: Any = None, defend_policy: str | None = None):
         self.route, self.mission, self.rm = route, mission, route.roadmap
-        self.watch, self._closed_at, self._unconfirmed_flagged = watch, {}, False
+        self.watch, self._unconfirmed_flagged = watch, False
+        # the switch-confirmation window of each stage, on the clock of the .tlog stamps (the
+        # watch's): opened at its command's first send (else the opening message's arrival),
+        # closed at the closing message's arrival; the flight over at the last one's arrival
+        self._opened_at: dict[int, float] = {}
+        self._closed_at: dict[int, float] = {}
+        self._msg_wall = tlog_time()                    # arrival of the message being handled
+        self._done_wall: float | None = None
+        self._first_send: float | None = None           # the last command's first send
         self._skip_n = 0   # .tlog records up to this one were handled by backfill()
         self._reports = ReportReader()                  # attacks, detections, texts
         self.stage_hook = stage_hook
@@ -134,6 +143,10 @@ class Scheduler(Switching, StageBook):
         self._last_rx = time.monotonic()
         # silences judged at arrival, on the wall clock the .tlog stamps (see _on_any)
         self._wall_rx: float | None = None
+        self._attach_wall = time.time()
+        # the ACK-wait state below is written by the scheduler's thread and judged on the
+        # reader's (_on_any): one lock, so an arrival never sees half of a wait's end
+        self._wait_lock = threading.Lock()
         self._wall_t0 = time.time() - (time.monotonic() - self.t0)
         self._wait_since: float | None = None       # in an ACK wait since (wall)
         self._free_since = -math.inf                # the last ACK wait ended (wall)
@@ -161,7 +174,7 @@ class Scheduler(Switching, StageBook):
         self._sub = link.subscribe(_TYPES | (cm.types if cm is not None else frozenset()))
         if self.watch is not None:
             self.watch.attach(link)
-        self._last_rx = time.monotonic()
+        self._last_rx, self._attach_wall = time.monotonic(), time.time()
 
     def _on_any(self, msg: Any) -> None:  # reader thread: keep it tiny
         """Every arrival: a silence over ``silence`` s before it is a link loss if the scheduler
@@ -172,20 +185,21 @@ class Scheduler(Switching, StageBook):
         a, self._wall_rx = self._wall_rx, t
         self._last_rx = time.monotonic()
         mtype = msg.get_type()
-        if self.lost_at is None:
-            waiting, free = self._wait_since, self._free_since
-            end = self._ack_wall if self._ack_wall is not None else self._wait_deadline
-            if waiting is not None and end is not None and t > end:
-                waiting, free = None, max(free, end)   # the wait was over (ACK or nominal give-up)
-            tau = noticed_silence(a, t, self.silence, free, waiting)
-            if tau is not None:
-                self._gap = (a, t, tau)
+        with self._wait_lock:
+            if self.lost_at is None:
+                waiting, free = self._wait_since, self._free_since
+                end = self._ack_wall if self._ack_wall is not None else self._wait_deadline
+                if waiting is not None and end is not None and t > end:
+                    waiting, free = None, max(free, end)   # the wait was over (ACK or give-up)
+                tau = noticed_silence(a, t, self.silence, free, waiting)
+                if tau is not None:
+                    self._gap = (a, t, tau)
+            if mtype == "COMMAND_ACK" and self._wait_since is not None and \
+                    int(msg.command) == self._wait_command and int(msg.result) != _IN_PROGRESS:
+                self._ack_wall = t
         if mtype == "MISSION_CURRENT":
             self._latest_mc = int(msg.seq)
-            msg._rx_t = self._last_rx - self.t0   # arrival, to order it against a link loss
-        elif mtype == "COMMAND_ACK" and self._wait_since is not None and \
-                int(msg.command) == self._wait_command and int(msg.result) != _IN_PROGRESS:
-            self._ack_wall = t
+            msg._rx_t = t - self._wall_t0   # arrival, to order it against a link loss
 
     def now(self) -> float:
         return time.monotonic() - self.t0
@@ -274,6 +288,7 @@ class Scheduler(Switching, StageBook):
             self._release()
 
     def _handle(self, m: Any) -> None:
+        self._msg_wall = getattr(m, "_rx_wall", None) or tlog_time()
         gap, self._gap = self._gap, None
         if gap is not None and self.lost_at is None:   # a silence the loop did not see live
             a, t, tau = gap
@@ -321,16 +336,23 @@ class Scheduler(Switching, StageBook):
             for kind, seq in self.countermeasure.feed(m, self):   # a measured detection
                 self._on_report(kind, seq)
 
+    def _last_arrival(self) -> float:
+        """The wall stamp of the vehicle's last message: the link's, taken the moment it stamped
+        the message (before its subscribers run), else the last one :meth:`_on_any` saw, and
+        not before the link was attached."""
+        stamps = (getattr(self.link, "last_rx_wall", None), self._wall_rx, self._attach_wall)
+        return max(x for x in stamps if x is not None)
+
     def _check_link(self) -> None:
-        now = time.monotonic()
+        now, wall = time.monotonic(), time.time()
+        last = self._last_arrival()
         # not before the last wait's nominal end: a message stamped before it was read in the
         # wait (the rule _on_any applies to each arrival, and the .tlog rebuild too)
-        if self.lost_at is None and now - self._last_rx > self.silence and \
-                time.time() > self._free_since:
+        if self.lost_at is None and wall - last > self.silence and wall > self._free_since:
             self.lost_at = now
             self.loss_since_mc = True
-            self.link_losses.append([self._last_rx - self.t0, _NAN])
-            self.event("LINK_LOST", f"no message from the vehicle for {now - self._last_rx:.1f} s")
+            self.link_losses.append([last - self._wall_t0, _NAN])
+            self.event("LINK_LOST", f"no message from the vehicle for {wall - last:.1f} s")
         if self.lost_at is not None:
             if self.link.closed and self.reconnect is not None and now >= self._next_reconnect:
                 self._next_reconnect = now + 1.0
@@ -354,6 +376,7 @@ class Scheduler(Switching, StageBook):
         if self.done:
             return
         self.done, self.completed, self.message = True, bool(completed), message
+        self._done_wall = self._msg_wall
         self.event("COMPLETE" if completed else "INCOMPLETE", message)
 
     # ------------------------------------------------------------------ main loop
@@ -366,9 +389,11 @@ class Scheduler(Switching, StageBook):
         deadline = None if timeout is None else time.monotonic() + float(timeout)
         while not self.done:
             if deadline is not None and time.monotonic() > deadline:
+                self._msg_wall = tlog_time()
                 self._finish(False, f"timed out after {timeout:g} s")
                 break
             if stop is not None and stop.is_set():
+                self._msg_wall = tlog_time()
                 self._finish(False, "stopped")
                 break
             self._check_link()

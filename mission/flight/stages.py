@@ -11,12 +11,12 @@ accounting, :func:`mission.flight.stage_plan.flown_costs`).
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import replace
 from typing import TYPE_CHECKING, Any
 
 from mission.flight.attacker import nominal_cell
 from mission.flight.records import StageDecision
+from mission.link.io import tlog_time
 from mission.link.items import is_nav_command
 from mission.link.output_watch import CONFIRM_GRACE, stage_confirmation, unconfirmed_text
 from mission.flight.stage_plan import decide, flown_costs, stage_costs
@@ -99,8 +99,10 @@ class StageBook(ProgressRules, _Base):
             dec = replace(dec, command=f"mission item {item}" if item is not None else None)
         self.decisions[idx] = dec
         self._notify("on_stage", dec)
+        self._opened_at[idx] = self._msg_wall
         if self.live:
             text, ack, sends, secs = self._command(dec.defend, dec.seq)
+            self._opened_at[idx] = self._first_send or self._msg_wall
             self.decisions[idx] = replace(self.decisions[idx], command=text, ack=ack,
                                           attempts=sends, ack_seconds=secs)
             if ack != "SUPERSEDED" and sends:     # not sent (link closed): state unchanged
@@ -136,7 +138,7 @@ class StageBook(ProgressRules, _Base):
         cm = getattr(self, "countermeasure", None)
         measured = cm.stage_fields(d, self) if cm is not None else {}
         self.decisions[idx] = d = replace(d, closed=True, cost=cost, **measured)
-        self._closed_at[idx] = time.monotonic()
+        self._closed_at[idx] = self._msg_wall
         self._confirm(idx)
         d = self.decisions[idx]
         if self.open_idx == idx:
@@ -145,13 +147,18 @@ class StageBook(ProgressRules, _Base):
 
     def _confirm(self, idx: int, grace: float = 0.0) -> None:
         """Was the commanded state reported by the vehicle during stage ``idx`` (up to its close
-        + ``grace`` s)? Records ``confirmed`` and the measured ``switch_latency``
-        (:func:`mission.link.output_watch.stage_confirmation`, the rule the .tlog rebuild applies)."""
+        + ``grace`` s, not past the flight's end)? Records ``confirmed`` and the measured
+        ``switch_latency`` (:func:`mission.link.output_watch.stage_confirmation`, the rule the
+        .tlog rebuild applies), judged on the arrival stamps of the messages (the .tlog's: the
+        moment a busy loop handles a message is not part of the rule)."""
         d, watch = self.decisions[idx], self.watch
         if watch is None or not watch.can_confirm or d.missed or d.confirmed:
             return
-        start = self.t0 + d.t
-        end = self._closed_at.get(idx, time.monotonic()) + grace
+        start = self._opened_at.get(idx, self._wall_t0 + d.t)
+        end = self._closed_at.get(idx, self._msg_wall)
+        if grace:
+            until = self._done_wall if self._done_wall is not None else self._msg_wall
+            end = max(end, min(end + grace, until))
         ok, lat = stage_confirmation(watch, d.defend, start, end,
                                      d.detected and self.stage_hook is None)
         self.decisions[idx] = replace(d, confirmed=ok, switch_latency=lat)
@@ -188,6 +195,8 @@ class StageBook(ProgressRules, _Base):
     def outcome(self) -> ScheduleOutcome:
         """The record so far: stages in flight order (closed), events, positions, losses."""
         if self.open_idx is not None:
+            if not self.done:
+                self._msg_wall = tlog_time()     # (the rebuild: the end of the log)
             self._close(self.open_idx)
         self._reconcile_missed()
         if self.done or self.ended:

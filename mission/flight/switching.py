@@ -38,8 +38,9 @@ class Switching(_Base):
                 else f"param{act.index}={params[act.index - 1]:g}")
         text = f"{command_name(cmd).replace('MAV_CMD_', '')}({args})"
         link, t_start = self.link, time.monotonic()
-        self._ack_wall, self._wait_deadline, self._wait_command = None, None, int(cmd)
-        self._wait_since = time.time()
+        with self._wait_lock:
+            self._ack_wall, self._wait_deadline, self._wait_command = None, None, int(cmd)
+            self._wait_since, self._first_send = time.time(), None
         try:
             out = self._command_wait(link, cmd, params, text, valid_seq, t_start)
             cm = getattr(self, "countermeasure", None)
@@ -47,15 +48,18 @@ class Switching(_Base):
                 cm.switch(on, self.now())
             return out
         finally:   # the wait ended when the ACK arrived, or at the nominal give-up
-            end = self._ack_wall if self._ack_wall is not None else self._wait_deadline
-            self._wait_since, self._wait_deadline = None, None
-            self._free_since = end if end is not None else time.time()
+            with self._wait_lock:
+                end = self._ack_wall if self._ack_wall is not None else self._wait_deadline
+                self._wait_since, self._wait_deadline = None, None
+                self._free_since = end if end is not None else time.time()
 
     def _nominal_give_up(self, sent: list[float], after: float | None = None) -> None:
         """The wait's give-up as the .tlog rebuild infers it (:func:`nominal_give_up`): judging
         the link's silence against it, not against when a busy loop really woke, lets a rebuilt
         record notice the same losses as the live one."""
-        self._wait_deadline = nominal_give_up(sent[0], sent[-1], len(sent), self.command_timeout, after)
+        end = nominal_give_up(sent[0], sent[-1], len(sent), self.command_timeout, after)
+        with self._wait_lock:
+            self._wait_deadline = end
 
     def _command_wait(self, link: Any, cmd: int, params: Any, text: str, valid_seq: int | None,
                       t_start: float) -> tuple[str, str, int, float]:
@@ -71,6 +75,8 @@ class Switching(_Base):
                     link.send(msg)
                     sends += 1
                     sent.append(getattr(msg, "_tx_wall", None) or time.time())
+                    if sends == 1:
+                        self._first_send = sent[0]
                     self._nominal_give_up(sent)
                     deadline = time.monotonic() + self.command_timeout
                     ack = None

@@ -93,6 +93,7 @@ class Link(LinkIO):
         self._texts = TextChunks()        # long texts arrive in chunks (PX4)
         self.plan_ids: dict[int, int] = {}  # mission_type -> opaque_id of the last upload/download
         self.received = 0
+        self.last_rx_wall: float | None = None   # arrival stamp of the vehicle's last message
         self.sent = 0
         self.gcs_heartbeats_seen = 0
         self.transfer_n = 0   # .tlog record number of the last mission-transfer message
@@ -125,6 +126,8 @@ class Link(LinkIO):
         self.received += 1
         mtype = msg.get_type()
         msg._rx_wall = t = tlog_time()  # the arrival's time, as its .tlog record has it
+        if self.is_from_target(msg):    # (at once: a silence check must not miss an arrival
+            self.last_rx_wall = t       # whose subscribers have not run yet)
         if self._tlog is not None:   # the record number orders the flight's start (transfer_n)
             msg._tlog_n = self._tlog.write(msg.get_msgbuf(), t)
             if mtype in TRANSFER_MESSAGES:

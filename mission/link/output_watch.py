@@ -14,8 +14,10 @@ scheduler watches what the vehicle reports of the output itself:
   "on" above the 1000..2000 µs midpoint when ``on > off`` (below it otherwise). Without such a
   channel nothing can confirm the switch.
 
-:class:`OutputWatch` keeps every change of the reported state with its arrival time
-(``time.monotonic()``); :meth:`OutputWatch.confirm` answers "when did the vehicle first report
+:class:`OutputWatch` keeps every change of the reported state with its arrival time, the stamp
+the link gave the message on its reader thread (``_rx_wall``, the time its .tlog record has:
+:func:`mission.link.io.tlog_time`), so that the live scheduler and the .tlog rebuild judge a stage
+on the very same instants; :meth:`OutputWatch.confirm` answers "when did the vehicle first report
 the state ``on`` in ``[start, end]``" for a stage, from which the scheduler records the measured
 switch latency (stage start -> output reported). :func:`stage_confirmation` is the rule that
 turns it into a stage's ``confirmed`` / ``switch_latency`` (the live scheduler's and the .tlog
@@ -27,8 +29,9 @@ from __future__ import annotations
 import bisect
 import math
 import threading
-import time
 from typing import Any
+
+from mission.link.io import tlog_time
 
 __all__ = ["OutputWatch", "output_state", "output_value_on", "report_types", "stage_confirmation",
            "unconfirmed_text",
@@ -133,11 +136,12 @@ class OutputWatch:
         return output_state(msg, self.actuator, self.channel)
 
     def feed(self, msg: Any, now: float | None = None) -> None:
-        """One report (the reader thread calls this; tests may too)."""
+        """One report (the reader thread calls this; tests may too), stamped ``now``, else at
+        its arrival (``msg._rx_wall``), else now (:func:`mission.link.io.tlog_time`)."""
         state = self.state_of(msg)
         if state is None:
             return
-        t = time.monotonic() if now is None else float(now)
+        t = float(now) if now is not None else (getattr(msg, "_rx_wall", None) or tlog_time())
         with self._lock:
             self.reports += 1
             self._times.append(t)
