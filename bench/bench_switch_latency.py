@@ -4,9 +4,9 @@ Flies ``--flights`` sorties of ``--roadmap`` (default missions/sparse10.json) ag
 embedded ArduPilot vehicle (strict: no streams until asked; RELAY_STATUS asked at 20 Hz) at each
 ``--speedups`` value, side by side in one run, and prints p50 / p99 / max of
 
-- ``gcs``: the scheduler's measured ``StageDecision.switch_latency``: from the stage's start as
-  the ground station learns it (MISSION_CURRENT) to the first RELAY_STATUS showing the
-  commanded state;
+- ``gcs``: the scheduler's measured ``StageDecision.switch_latency``: from the first send of
+  the stage's command (right after the ground station learns of the stage, MISSION_CURRENT) to
+  the arrival of the first RELAY_STATUS showing the commanded state;
 - ``end-to-end``: from the vehicle's own start of the stage's leg (its wall clock when it
   reached the previous waypoint, from the vehicle's event log) to that same report.
 

@@ -17,9 +17,9 @@ import pytest
 from PIL import Image
 
 try:
-    from test_tlog import latency_agrees
+    from test_tlog import latency_agrees, record_bounds
 except ImportError:  # pragma: no cover
-    from tests.test_tlog import latency_agrees
+    from tests.test_tlog import latency_agrees, record_bounds
 
 pytestmark = pytest.mark.timeout(180)
 
@@ -113,7 +113,11 @@ def test_bad_files_are_one_line_errors(flown, kind):
     _, rrd, tlog, tmp = flown
     src = {"rrd": rrd, "tlog": tlog}.get(kind.split("-")[0])
     bad = tmp / f"bad-{kind}.{kind.split('-')[0]}"
-    if kind.endswith("-cut"):
+    if kind == "tlog-cut":       # inside a record (a log cut between two records is whole)
+        data = Path(src).read_bytes()
+        mid = next(x for x in record_bounds(data) if x >= len(data) * 2 // 3)
+        bad.write_bytes(data[: mid + 8 + 3])
+    elif kind.endswith("-cut"):
         data = Path(src).read_bytes()
         bad.write_bytes(data[: len(data) * 2 // 3 + 3])
     elif kind.endswith("-garbage"):

@@ -420,7 +420,9 @@ def test_truncated_and_corrupt_tlogs_are_one_line_errors(flights, tmp_path):
     data = Path(tlog).read_bytes()
     n = check_tlog(tlog)
     assert n > 100
-    cases = {"cut": data[: len(data) // 2 + 5], "empty": b"", "text": b"hello world\n" * 40,
+    mid = next(x for x in record_bounds(data) if x >= len(data) // 2)
+    # cut inside a record (a log cut between two records is a whole log: the next test)
+    cases = {"cut": data[: mid + 8 + 5], "empty": b"", "text": b"hello world\n" * 40,
              "flipped": data[:3000] + bytes(b ^ 0x5A for b in data[3000:3300]) + data[3300:]}
     crc = bytearray(data)
     crc[8 + 10 + 3] ^= 0xFF                  # one payload byte of the first packet: bad CRC

@@ -81,8 +81,10 @@ class StageDecision:
     confirmed : the vehicle's own report of the output (RELAY_STATUS, SERVO_OUTPUT_RAW,
         ACTUATOR_OUTPUT_STATUS; :mod:`mission.link.output_watch`) showed the commanded state during
         the stage (True), never did (False: flagged), or nothing reports the output (None).
-    switch_latency : measured wall seconds from the stage's start (the decision) to the first
-        report showing the commanded state; NaN when not confirmed.
+    switch_latency : measured wall seconds from the stage's start (its command's first send; a
+        baked stage: the arrival of its MISSION_CURRENT) to the arrival of the first report
+        showing the commanded state, on the link's arrival stamps (the .tlog's); NaN when not
+        confirmed.
     attack_start, attack_end, detected_at : flight time (wall s, as ``t``) the attack began (the
         physical glitch written, else the ATTACK report), ended and was detected; NaN if none.
     detection_latency, undetected_seconds : vehicle seconds from the attack's start to its
