@@ -51,10 +51,14 @@ class CommandBook:
         elif idx is not None and self.live:
             role = "release" if self.decisions[idx].release is None else "other"
         new.role, new.idx = role, idx
+        if role in ("main", "release"):   # the live scheduler re-sends only while the vehicle
+            new.mc_changed = self.latest_mc != self.seq_of[idx]    # is still on the stage
         self.cmd, self.wait_idx = new, None
         self.wait_until = nominal_give_up(t, t, 1, self.cmd_timeout)
         if self.backlog is None:
-            self.backlog, self.wait_start = [], t
+            self.backlog = []
+        if self.wait_start is None:       # (a stage's own: its arrivals until now were read
+            self.wait_start = t           # by a scheduler not yet waiting)
 
     def _ack(self, t: float, msg: Any) -> None:
         c = self.cmd

@@ -95,7 +95,8 @@ class StageRebuilder(CommandBook, ProgressRules):
         self.link_losses: list[list[float]] = []
         self.last_rx: float | None = None         # the last vehicle message's arrival
         self.free_since = -math.inf               # the GCS's last wait ended then
-        self.wait_start: float | None = None
+        self.wait_start: float | None = None      # the GCS's ACK wait began (its first send)
+        self.latest_mc = -1                       # seq of the last MISSION_CURRENT that arrived
         self.restore_at: float | None = None      # LINK_RESTORED when this arrival is read
         self.now = 0.0
         self.cmd: Command | None = None
@@ -174,7 +175,7 @@ class StageRebuilder(CommandBook, ProgressRules):
         if self.live:                        # the scheduler sends the command now, waits for
             self.deferred.add(idx)           # its ACK, and only then reads on (flags included)
             self.wait_idx, self.wait_until, self.backlog = idx, self.now + self.cmd_wait, []
-            self.wait_start = self.now
+            self.wait_start = None           # its ACK wait starts at the send (gcs_command)
         else:
             self._apply_flags(idx)
 
@@ -220,6 +221,8 @@ class StageRebuilder(CommandBook, ProgressRules):
         if not replay:
             self._arrival(t)
         mtype = msg.get_type()
+        if mtype == "MISSION_CURRENT" and not replay:
+            self.latest_mc = int(msg.seq)          # as the live link keeps it, at arrival
         if self.backlog is not None:               # the GCS is waiting (command or ACK)
             c = self.cmd
             if c is not None and mtype == "COMMAND_ACK" and int(msg.command) == c.command:
