@@ -209,7 +209,8 @@ def test_link_loss_missed_and_late_stages(tmp_path, speedup, cut):
     assert_same_flight(live, rebuilt, str(tlog))
     assert len(rebuilt.link_losses) == len(live.link_losses)
     for (a, b), (c, d) in zip(live.link_losses, rebuilt.link_losses):
-        assert d - c > 0.5 and d - c == pytest.approx(b - a, abs=0.1)
+        # both from the arrival before the silence to the one that ended it (the .tlog stamps)
+        assert d - c > 0.5 and d - c == pytest.approx(b - a, abs=1e-6)
 
 
 def test_without_roadmap_every_leg_is_a_stage(flights):

@@ -151,6 +151,7 @@ class Scheduler(Switching, StageBook):
         self._wait_since: float | None = None       # in an ACK wait since (wall)
         self._free_since = -math.inf                # the last ACK wait ended (wall)
         self._gap: tuple[float, float, float] | None = None
+        self._silence_end: tuple[float, float] | None = None   # the last silence: (a, t) arrivals
         self._ack_wall: float | None = None         # the awaited command's final ACK came (wall)
         self._wait_deadline: float | None = None    # the wait's nominal give-up (wall)
         self._wait_command = -1
@@ -185,6 +186,8 @@ class Scheduler(Switching, StageBook):
         a, self._wall_rx = self._wall_rx, t
         self._last_rx = time.monotonic()
         mtype = msg.get_type()
+        if a is not None and t - a > self.silence:
+            self._silence_end = (a, t)       # where any loss of this silence ends (the restore)
         with self._wait_lock:
             if self.lost_at is None:
                 waiting, free = self._wait_since, self._free_since
@@ -298,7 +301,10 @@ class Scheduler(Switching, StageBook):
             self.event("LINK_RESTORED", f"telemetry back after {t - a:.1f} s of silence")
             self._request_current()
         if self.lost_at is not None and self._last_rx > self.lost_at:  # telemetry is back
-            self.link_losses[-1][1] = self.now()
+            end, start = self._silence_end, self.link_losses[-1][0]
+            # at the arrival that ended the silence the loss began with (else: now)
+            same = end is not None and abs(end[0] - self._wall_t0 - start) < 1e-6
+            self.link_losses[-1][1] = end[1] - self._wall_t0 if same else self.now()
             silent = self.link_losses[-1][1] - self.link_losses[-1][0]
             self.event("LINK_RESTORED", f"telemetry back after {silent:.1f} s of silence")
             self.lost_at = None
