@@ -39,13 +39,12 @@ import time
 from dataclasses import replace
 from typing import Any, Callable
 
-from planner.errors import LinkError
-
 from mission.flight.records import FlightEvent, StageDecision, notify
 from mission.flight.vehicle_reports import ReportReader
 from mission.link.io import tlog_time
 from mission.link.items import NAV_LOITER_UNLIM
-from mission.flight.stages import ScheduleOutcome, StageBook, noticed_silence
+from mission.flight.link_silence import LinkSilence
+from mission.flight.stages import ScheduleOutcome, StageBook
 from mission.flight.switching import Switching
 from mission.flight.stage_plan import decide, draw_uniforms, stage_keys
 
@@ -55,12 +54,11 @@ __all__ = ["Scheduler", "ScheduleOutcome"]
 TYPES = _TYPES = frozenset({"MISSION_CURRENT", "MISSION_ITEM_REACHED", "GLOBAL_POSITION_INT", "STATUSTEXT",
                     "NAMED_VALUE_INT", "HEARTBEAT"})
 _ARMED = 128
-_IN_PROGRESS = 5     # MAV_RESULT_IN_PROGRESS: the command runs on, the wait goes on
 _NAN = math.nan
 _DEG = math.pi / 180.0 * 6378137.0
 
 
-class Scheduler(Switching, StageBook):
+class Scheduler(LinkSilence, Switching, StageBook):
     """Follow one uploaded mission and play the defender's equilibrium live (module docstring).
 
     Parameters
@@ -177,33 +175,6 @@ class Scheduler(Switching, StageBook):
             self.watch.attach(link)
         self._last_rx, self._attach_wall = time.monotonic(), time.time()
 
-    def _on_any(self, msg: Any) -> None:  # reader thread: keep it tiny
-        """Every arrival: a silence over ``silence`` s before it is a link loss if the scheduler
-        could have seen it, i.e. was not in one ACK wait all along (the rule the .tlog
-        reconstruction applies, on the same clock; the loop's own check may come too late on
-        a busy machine)."""
-        t = getattr(msg, "_rx_wall", None) or time.time()   # the stamp its .tlog record has
-        a, self._wall_rx = self._wall_rx, t
-        self._last_rx = time.monotonic()
-        mtype = msg.get_type()
-        if a is not None and t - a > self.silence:
-            self._silence_end = (a, t)       # where any loss of this silence ends (the restore)
-        with self._wait_lock:
-            if self.lost_at is None:
-                waiting, free = self._wait_since, self._free_since
-                end = self._ack_wall if self._ack_wall is not None else self._wait_deadline
-                if waiting is not None and end is not None and t > end:
-                    waiting, free = None, max(free, end)   # the wait was over (ACK or give-up)
-                tau = noticed_silence(a, t, self.silence, free, waiting)
-                if tau is not None:
-                    self._gap = (a, t, tau)
-            if mtype == "COMMAND_ACK" and self._wait_since is not None and \
-                    int(msg.command) == self._wait_command and int(msg.result) != _IN_PROGRESS:
-                self._ack_wall = t
-        if mtype == "MISSION_CURRENT":
-            self._latest_mc = int(msg.seq)
-            msg._rx_t = t - self._wall_t0   # arrival, to order it against a link loss
-
     def now(self) -> float:
         return time.monotonic() - self.t0
 
@@ -292,23 +263,7 @@ class Scheduler(Switching, StageBook):
 
     def _handle(self, m: Any) -> None:
         self._msg_wall = getattr(m, "_rx_wall", None) or tlog_time()
-        gap, self._gap = self._gap, None
-        if gap is not None and self.lost_at is None:   # a silence the loop did not see live
-            a, t, tau = gap
-            self.loss_since_mc = True
-            self.link_losses.append([a - self._wall_t0, t - self._wall_t0])
-            self.event("LINK_LOST", f"no message from the vehicle for {tau - a:.1f} s")
-            self.event("LINK_RESTORED", f"telemetry back after {t - a:.1f} s of silence")
-            self._request_current()
-        if self.lost_at is not None and self._last_rx > self.lost_at:  # telemetry is back
-            end, start = self._silence_end, self.link_losses[-1][0]
-            # at the arrival that ended the silence the loss began with (else: now)
-            same = end is not None and abs(end[0] - self._wall_t0 - start) < 1e-6
-            self.link_losses[-1][1] = end[1] - self._wall_t0 if same else self.now()
-            silent = self.link_losses[-1][1] - self.link_losses[-1][0]
-            self.event("LINK_RESTORED", f"telemetry back after {silent:.1f} s of silence")
-            self.lost_at = None
-            self._request_current()
+        self._book_silences()
         t = m.get_type()
         if t == "GLOBAL_POSITION_INT":
             self._on_position(m)
@@ -341,42 +296,6 @@ class Scheduler(Switching, StageBook):
         if self.countermeasure is not None and t in self.countermeasure.types:
             for kind, seq in self.countermeasure.feed(m, self):   # a measured detection
                 self._on_report(kind, seq)
-
-    def _last_arrival(self) -> float:
-        """The wall stamp of the vehicle's last message: the link's, taken the moment it stamped
-        the message (before its subscribers run), else the last one :meth:`_on_any` saw, and
-        not before the link was attached."""
-        stamps = (getattr(self.link, "last_rx_wall", None), self._wall_rx, self._attach_wall)
-        return max(x for x in stamps if x is not None)
-
-    def _check_link(self) -> None:
-        now, wall = time.monotonic(), time.time()
-        last = self._last_arrival()
-        # not before the last wait's nominal end: a message stamped before it was read in the
-        # wait (the rule _on_any applies to each arrival, and the .tlog rebuild too)
-        if self.lost_at is None and wall - last > self.silence and wall > self._free_since:
-            self.lost_at = now
-            self.loss_since_mc = True
-            self.link_losses.append([last - self._wall_t0, _NAN])
-            self.event("LINK_LOST", f"no message from the vehicle for {wall - last:.1f} s")
-        if self.lost_at is not None:
-            if self.link.closed and self.reconnect is not None and now >= self._next_reconnect:
-                self._next_reconnect = now + 1.0
-                try:
-                    self.attach(self.reconnect())
-                    self.event("RECONNECTED", str(self.link.url))
-                except (LinkError, OSError) as exc:
-                    self.event("RECONNECT_FAILED", " ".join(str(exc).split()))
-
-    def _request_current(self) -> None:
-        """Ask for MISSION_CURRENT now (``MAV_CMD_REQUEST_MESSAGE``, not waiting for the ACK), so
-        the stages flown while the link was silent are known at once."""
-        link = self.link
-        try:
-            link.send(link.mav.command_long_encode(link.target_system, link.target_component, 512, 0,
-                                                   42, 0, 0, 0, 0, 0, 0))
-        except (LinkError, OSError):
-            pass
 
     def _finish(self, completed: bool, message: str) -> None:
         if self.done:
