@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING, Any
 from planner.errors import LinkError
 
 from mission.flight.progress import noticed_silence
+from mission.link.io import arrival_time
 
 if TYPE_CHECKING:
     from mission.flight.scheduler import Scheduler
@@ -42,7 +43,7 @@ class LinkSilence(_Base):
         could have seen it, i.e. was not in one ACK wait all along (the rule the .tlog
         reconstruction applies, on the same clock; the loop's own check may come too late on
         a busy machine)."""
-        t = getattr(msg, "_rx_wall", None) or time.time()   # the stamp its .tlog record has
+        t = arrival_time(msg)   # the stamp its .tlog record has
         a, self._wall_rx = self._wall_rx, t
         self._last_rx = time.monotonic()
         mtype = msg.get_type()

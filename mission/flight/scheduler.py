@@ -41,7 +41,7 @@ from typing import Any, Callable
 
 from mission.flight.records import FlightEvent, StageDecision, notify
 from mission.flight.vehicle_reports import ReportReader
-from mission.link.io import tlog_time
+from mission.link.io import arrival_time, tlog_time
 from mission.link.items import NAV_LOITER_UNLIM
 from mission.flight.link_silence import LinkSilence
 from mission.flight.stages import ScheduleOutcome, StageBook
@@ -262,7 +262,7 @@ class Scheduler(LinkSilence, Switching, StageBook):
             self._release()
 
     def _handle(self, m: Any) -> None:
-        self._msg_wall = getattr(m, "_rx_wall", None) or tlog_time()
+        self._msg_wall = arrival_time(m)
         self._book_silences()
         t = m.get_type()
         if t == "GLOBAL_POSITION_INT":

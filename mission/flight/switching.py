@@ -14,6 +14,7 @@ from planner.errors import LinkError
 
 from mission.flight.progress import nominal_give_up
 from mission.link.command import command_name
+from mission.link.io import arrival_time
 from mission.link.results import MavResult, mav_result
 
 if TYPE_CHECKING:
@@ -85,7 +86,7 @@ class Switching(_Base):
                         if ack is None or mav_result(ack.result) != MavResult.IN_PROGRESS:
                             break
                         deadline = time.monotonic() + 4 * self.command_timeout
-                        self._nominal_give_up(sent, getattr(ack, "_rx_wall", None) or time.time())
+                        self._nominal_give_up(sent, arrival_time(ack))
                     if ack is not None:
                         result = mav_result(ack.result)
                         break

@@ -29,7 +29,7 @@ except ImportError:  # pragma: no cover
 from mission.link.items import TRANSFER_MESSAGES
 from planner.errors import LinkError
 
-__all__ = ["Subscription", "Tlog", "LinkIO", "tlog_time"]
+__all__ = ["Subscription", "Tlog", "LinkIO", "tlog_time", "arrival_time"]
 
 MAV_TYPE_GCS = 6
 MAV_AUTOPILOT_INVALID = 8
@@ -91,6 +91,12 @@ def tlog_time() -> float:
     message stamped with it carries the very time its record in the .tlog has, so a rule judged
     live on these stamps judges the same when a log is rebuilt (:mod:`replay.tlog_stages`)."""
     return (int(time.time() * 1e6) & ~3) * 1.0e-6
+
+
+def arrival_time(msg: Any) -> float:
+    """When ``msg`` arrived: the stamp the link gave it as it read it (``_rx_wall``, its .tlog
+    record's), else now (a message made by hand), on the :func:`tlog_time` clock."""
+    return getattr(msg, "_rx_wall", None) or tlog_time()
 
 
 class Tlog:

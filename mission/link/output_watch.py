@@ -31,7 +31,7 @@ import math
 import threading
 from typing import Any
 
-from mission.link.io import tlog_time
+from mission.link.io import arrival_time
 
 __all__ = ["OutputWatch", "output_state", "output_value_on", "report_types", "stage_confirmation",
            "unconfirmed_text",
@@ -141,7 +141,7 @@ class OutputWatch:
         state = self.state_of(msg)
         if state is None:
             return
-        t = float(now) if now is not None else (getattr(msg, "_rx_wall", None) or tlog_time())
+        t = float(now) if now is not None else arrival_time(msg)
         with self._lock:
             self.reports += 1
             self._times.append(t)
