@@ -41,7 +41,7 @@ import numpy as np
 from mission.flight.records import FlightResult
 from mission.link.items import TRANSFER_MESSAGES
 from .errors import ReplayError
-from .tlog_confirm import report_watch
+from .tlog_confirm import report_timeline, report_watch
 from .tlog_mission import (MATCH_TOLERANCE, SWITCH_COMMANDS, command_params, infer_actuator,
                            mission_from_items, parse_actuator_spec)
 from .tlog_outputs import OutputTrack, addressed_to, own_gcs
@@ -209,7 +209,10 @@ def tlog_to_flight(path: str | os.PathLike, roadmap: Any = None, *, mission: Any
     track = OutputTrack(msgs, mission.actuator, (vsys, vcomp), own, t0)
     t_fly = msgs[min(start, len(msgs) - 1)][0] - t0       # the output's channel then (PX4)
     watch = report_watch(msgs, mission.actuator, (vsys, vcomp), track.channel_at(t_fly), t0)
-    rb = StageRebuilder(mission, names, route, t0, silence=silence, track=track, watch=watch)
+    timeline = (report_timeline(msgs[start:], mission.actuator, (vsys, vcomp),
+                                track.channel_at(t_fly)) if watch.can_confirm else None)
+    rb = StageRebuilder(mission, names, route, t0, silence=silence, track=track, watch=watch,
+                        timeline=timeline)
     if np.isfinite(t_up):
         rb.event("UPLOADED", f"{len(items)} items accepted", t=t_up - t0)
     _replay(rb, msgs[start:], t0, vsys, own, _AUTOPILOTS.get(autopilot, f"autopilot {autopilot}"),

@@ -32,10 +32,12 @@ from __future__ import annotations
 from dataclasses import replace
 from typing import Any
 
+from mission.flight.stage_truth import VehicleTimeline, judge_stages, with_truth
+from mission.flight.stage_truth import unconfirmed_text as truth_text
 from mission.link.output_watch import (CONFIRM_GRACE, OutputWatch, stage_confirmation,
                                   unconfirmed_text)
 
-__all__ = ["report_watch", "confirm_stages", "decision_time", "UNCONFIRMED"]
+__all__ = ["report_watch", "report_timeline", "confirm_stages", "decision_time", "UNCONFIRMED"]
 
 UNCONFIRMED = "UNCONFIRMED"          # the event kind (as the live scheduler's)
 
@@ -60,7 +62,8 @@ def decision_time(rb: Any, idx: int) -> float:
     return rb.sent.get(idx, rb.decisions[idx].t)
 
 
-def confirm_stages(rb: Any, watch: OutputWatch | None, t_end: float) -> None:
+def confirm_stages(rb: Any, watch: OutputWatch | None, t_end: float,
+                   timeline: VehicleTimeline | None = None) -> None:
     """Record ``confirmed`` and ``switch_latency`` of the rebuilder's stages (of their commanded
     state, before :func:`replay.tlog_outputs.stage_output` makes ``defend`` the flown one) and,
     if the flight is over, add the ``UNCONFIRMED`` events; ``t_end``: the end of the log."""
@@ -81,5 +84,22 @@ def confirm_stages(rb: Any, watch: OutputWatch | None, t_end: float) -> None:
             end = max(closed, min(closed + CONFIRM_GRACE, until))
             ok, latency = stage_confirmation(watch, d.defend, start, end, d.detected)
         rb.decisions[idx] = replace(d, confirmed=ok, switch_latency=latency)
-        if final and not ok:
-            rb.event(UNCONFIRMED, unconfirmed_text(watch.types, d.defend), d.seq, idx, t=until)
+    if final and timeline is not None:   # the flight's end: judged in the vehicle's time
+        idxs = sorted(rb.decisions)
+        for idx, truth in zip(idxs, judge_stages(timeline, rb.mission,
+                                                 [rb.decisions[i] for i in idxs])):
+            rb.decisions[idx] = d = with_truth(rb.decisions[idx], truth)
+            if d.confirmed is False:
+                rb.event(UNCONFIRMED, truth_text(watch.types, d), d.seq, idx, t=until)
+
+
+def report_timeline(msgs: list, actuator: Any, vehicle: tuple, channel: int | None,
+                    since: float = -float("inf")) -> VehicleTimeline:
+    """The vehicle's (system, component) messages of ``msgs`` [(t, message)] arriving from
+    ``since`` on, in order, as the live scheduler's timeline gets them
+    (:mod:`mission.flight.stage_truth`)."""
+    tl = VehicleTimeline(actuator, channel)
+    for t, m in msgs:
+        if t >= since and (m.get_srcSystem(), m.get_srcComponent()) == tuple(vehicle):
+            tl.feed(m)
+    return tl

@@ -32,7 +32,7 @@ import numpy as np
 from mission.flight.records import FlightEvent, StageDecision
 from mission.flight.vehicle_reports import ReportReader
 from mission.link.items import NAV_LOITER_UNLIM
-from mission.flight.progress import ProgressRules, noticed_silence
+from mission.flight.progress import DISARM_WAIT, ProgressRules, noticed_silence
 
 from .tlog_commands import CommandBook
 from .tlog_confirm import confirm_stages
@@ -70,7 +70,8 @@ class StageRebuilder(CommandBook, ProgressRules):
 
     def __init__(self, mission: Any, names: tuple, route: Any, t0: float, *,
                  silence: float = 2.0, retries: int = 3, command_timeout: float = 1.5,
-                 command_wait: float = 0.5, track: Any = None, watch: Any = None):
+                 command_wait: float = 0.5, track: Any = None, watch: Any = None,
+                 timeline: Any = None):
         self.mission, self.names, self.route, self.t0 = mission, names, route, float(t0)
         self.silence, self.retries = float(silence), int(retries)
         self.cmd_timeout, self.cmd_wait = float(command_timeout), float(command_wait)
@@ -112,9 +113,11 @@ class StageRebuilder(CommandBook, ProgressRules):
         self.miss_t: dict[int, float] = {}        # missed stage -> when it was booked
         self.own_sw: list[tuple] = []             # (t, on) of our own booked switches
         self.watch = watch
+        self.timeline = timeline
         self.sent: dict[int, float] = {}          # stage -> first send of its command
         self.closed_detected: dict[int, bool] = {}    # stage -> detected when it closed
         self.done_at: float | None = None         # the scheduler was done then
+        self.disarmed_at: float | None = None     # a disarm with stages unseen (arrival)
 
     # -------------------------------------------------------------------------- bookkeeping
     def event(self, kind: str, text: str = "", seq: int | None = None,
@@ -202,6 +205,9 @@ class StageRebuilder(CommandBook, ProgressRules):
         if self.live and self.cm_on is not False:    # the scheduler switches it off now
             self.end_off, self._end_at = "pending", len(self.events)
 
+    def msg_arrival(self) -> float:
+        return self.msg_t
+
     def _finish(self, completed: bool, message: str) -> None:
         self.done, self.completed, self.message = True, bool(completed), message
         self.done_at = self.now
@@ -212,6 +218,9 @@ class StageRebuilder(CommandBook, ProgressRules):
         """A message from the vehicle, in the order the GCS received it (``replay``: read now,
         after a wait, but it arrived earlier)."""
         if self.done:
+            return
+        if self.disarmed_at is not None and t > self.disarmed_at + DISARM_WAIT:
+            self._disarmed_short()                 # no position in time: not at the goal
             return
         if self.backlog is not None and t > self.wait_until:
             self._end_wait(self.wait_until)        # it gave up before this message came
@@ -241,6 +250,8 @@ class StageRebuilder(CommandBook, ProgressRules):
         if mtype == "GLOBAL_POSITION_INT":
             self.pos = (msg.lat / 1e7, msg.lon / 1e7, msg.relative_alt / 1000.0,
                         msg.time_boot_ms / 1000.0)
+            if self.disarmed_at is not None:
+                self._landed_position(*self.pos[:3])
             self.positions.append((t, self.pos[0], self.pos[1], self.pos[2]))
         elif mtype == "MISSION_CURRENT":
             self._on_current(int(msg.seq), int(getattr(msg, "mission_state", 0) or 0))
@@ -295,12 +306,14 @@ class StageRebuilder(CommandBook, ProgressRules):
         field-accounting costs (:func:`mission.flight.stage_plan.flown_costs`), in flight order."""
         while self.backlog is not None:
             self._end_wait(t_end)
+        if self.disarmed_at is not None:
+            self._disarmed_short()
         self.msg_t = max(self.msg_t, t_end)
         if self.open_idx is not None:
             self._close(self.open_idx)
         for idx in sorted(self.deferred):
             self._close(idx)
-        confirm_stages(self, self.watch, self.msg_t)      # of the commanded states
+        confirm_stages(self, self.watch, self.msg_t, self.timeline)   # of the commanded states
         if self.track is not None:               # flown defended or not: the output's state
             for i, d in self.decisions.items():
                 self.decisions[i] = stage_output(self.track, d, self.win.get(i),
@@ -309,8 +322,9 @@ class StageRebuilder(CommandBook, ProgressRules):
         stages = [self.decisions[i] for i in idxs]
         if self.route is not None:
             from mission.flight.stage_plan import flown_costs
+            from mission.flight.stage_truth import applied_cell
 
-            outs = [(d.path_index, d.stage, d.defend, d.attack, d.detected) for d in stages]
+            outs = [(d.path_index, d.stage, applied_cell(d), d.attack, d.detected) for d in stages]
             costs = flown_costs(self.route, self.mission.edges, outs)
             stages = [replace(d, cost=float(c)) for d, (c, _) in zip(stages, costs)]
         return stages

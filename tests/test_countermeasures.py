@@ -160,6 +160,10 @@ def test_vehicle_reports_estimate_receivers_ekf_and_truth():
             assert "GPS2_RAW" not in collect(link, {"GPS2_RAW"}, 0.3)     # receiver 2 off
             for name in ("SIM_GPS2_ENABLE", "GPS2_TYPE"):
                 set_param(link, name, 1.0)
+            from mission.link.reboot import reboot     # ArduPilot finds receivers at boot
+            link = reboot(link).link                   # (UDP: the same link)
+            request_streams(link, [StreamSpec(i, 10.0, False) for i in (24, 33, 124, 164, 193)],
+                            arrival_timeout=1.0)       # rates are lost at a reboot
             with link.subscribe({"EKF_STATUS_REPORT"}) as sub:
                 set_param(link, "SIM_GPS1_GLTCH_X", 30.0 / M_PER_DEG)      # 30 m north
                 m = collect(link, {"GPS_RAW_INT", "GPS2_RAW"}, 0.1)

@@ -80,7 +80,7 @@ def flown(route, tmp_path_factory):
     tmp = tmp_path_factory.mktemp("flight")
     for seed in (3, 11, 17, 23, 29):
         live = FlightRecorder(rrd=tmp / f"live{seed}.rrd")
-        r = fly(SIMPLE, route=route, seed=seed, speedup=100, rrd=tmp / f"after{seed}.rrd",
+        r = fly(SIMPLE, route=route, seed=seed, speedup=20, rrd=tmp / f"after{seed}.rrd",
                 observer=live, vehicle_options=FAST)
         if r.completed and any(d.attack for d in r.stages) and r.detections and \
                 any(d.release for d in r.stages):

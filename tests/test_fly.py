@@ -257,7 +257,9 @@ def test_connect_to_a_running_vehicle_and_observer(route):
     assert names.count("on_plan") == 1 and names[-1] == "on_finish"
     assert names.count("on_stage") == 2 * len(r.stages)  # decided, then closed
     closed = [c[1][0] for c in rec.calls if c[0] == "on_stage" and c[1][0].closed]
-    assert closed == list(r.stages)
+    # as closed; the vehicle-time judgement (confirmed, state_fraction, ...) is the result's
+    key = lambda d: (d.seq, d.defend, d.command, d.ack, d.attack, d.detected)  # noqa: E731
+    assert [key(d) for d in closed] == [key(d) for d in r.stages]
     pos = [c[1] for c in rec.calls if c[0] == "on_position"]
     assert len(pos) == len(r.positions) > 20 and r.positions.shape[1] == 4
     assert np.allclose(np.asarray(pos), r.positions)

@@ -111,7 +111,12 @@ def test_tcp_link_cut_reconnects_and_reports_missed_stages(route, seed, tmp_path
     # the flight finished, after one cut that was noticed and recovered from
     assert r.completed, r.message
     kinds = [e.kind for e in r.events]
-    assert kinds[-1] == "COMPLETE"
+    assert [k for k in kinds if k != "UNCONFIRMED"][-1] == "COMPLETE"
+    # the vehicle's reports flag only a stage switched late after the outage (never a live one)
+    for d in r.stages:
+        if d.confirmed is False:
+            assert d.source == "late" and d.late and d.state_fraction < 1.0, d
+    assert kinds.count("UNCONFIRMED") == sum(d.confirmed is False for d in r.stages)
     assert proxy.cuts == 1 and proxy.connections >= 2, (proxy.cuts, proxy.connections)
     assert proxy.refused >= 1  # a reconnect attempt during the cut was turned away...
     assert "RECONNECT_FAILED" in kinds  # ...and reported
@@ -191,3 +196,47 @@ def test_tcp_link_cut_reconnects_and_reports_missed_stages(route, seed, tmp_path
     heard = [m._timestamp for m in msgs if m.get_srcSystem() == 1]      # from the vehicle
     gap = max(b - a for a, b in zip(heard[:-1], heard[1:]))
     assert 2.0 < gap < 6.0                      # the cut, and traffic on both sides of it
+
+
+def test_link_cut_until_after_landing_is_a_completed_flight(route, tmp_path):
+    """Cut from the second stage until the vehicle has landed and disarmed (issue 20): the
+    vehicle flies the mission on its own; when telemetry comes back the flight is reported
+    completed (landed at the goal), every stage is in the record, the unseen ones missed with
+    their decision and no claim about the output, and the .tlog rebuild says the same."""
+    from replay.tlog import tlog_to_flight
+
+    rm = route.roadmap
+    home = (float(rm.lat[rm.start]), float(rm.lon[rm.start]), float(rm.origin[2]))
+    with Vehicle("tcpin:127.0.0.1:0", autopilot="ardupilot", speedup=20.0, home=home,
+                 **FAST) as v, TcpProxy(v.port) as proxy:
+        cut: list[float] = []
+
+        class CutAtStage2:
+            def on_stage(self, d):
+                if d.stage == 2 and d.path_index == 0 and not cut:   # after its command went
+                    cut.append(v.state().sim_time)
+                    timer = threading.Timer(0.05, proxy.cut, (60.0 / 20.0 + 2.0,))
+                    timer.daemon = True               # longer than the rest of the flight
+                    timer.start()
+
+            def on_event(self, ev):
+                pass
+
+        r = fly(rm, route=route, connect=proxy.url, seed=1, silence=0.5, observer=CutAtStage2(),
+                timeout=40, tlog=tmp_path / "cut.tlog")
+        vev = v.event_log
+    assert cut and r.completed, r.message
+    assert "landed at the goal" in r.message and "link was down" in r.message
+    landed = [e.sim_time for e in vev if e.kind == "LANDED"]
+    assert landed and landed[0] > cut[0]
+    assert [(d.path_index, d.stage) for d in r.stages] == stage_list(rm, r.path)
+    unseen = [d for d in r.stages if d.missed]
+    assert unseen and r.missed == tuple((d.path_index, d.stage) for d in unseen)
+    for d in unseen:
+        assert d.confirmed is None and d.decided is not None and "link lost" in d.note
+        assert d.command is None
+    j = r.to_dict()
+    assert j["completed"] is True and len(j["missed"]) == len(unseen)
+    rebuilt = tlog_to_flight(str(tmp_path / "cut.tlog"), rm)
+    assert rebuilt.completed and rebuilt.message == r.message
+    assert rebuilt.missed == r.missed

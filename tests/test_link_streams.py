@@ -1,5 +1,6 @@
 """The link behaves like a ground station: it asks for the streams a sortie reads, checks they
-arrive, falls back to REQUEST_DATA_STREAM, names what is missing, and restores what it changed;
+arrive, falls back to REQUEST_DATA_STREAM, names what is missing, and restores what it changed
+(to what was read before; tests/test_streams_shared.py has two ground stations on one channel);
 a switch is confirmed by the vehicle's own report of the output (mission.link.output_watch).
 """
 
@@ -116,19 +117,22 @@ def test_a_required_stream_that_never_arrives_is_a_one_line_error_naming_it():
                 request_streams(link, NEEDED, ack_timeout=0.2, arrival_timeout=0.6)
             assert time.monotonic() - t0 < 3.0
             time.sleep(0.1)
-        restored = [m for m in fake.received if m.get_type() == "COMMAND_LONG" and m.param2 == 0]
+        restored = [m for m in fake.received if m.get_type() == "COMMAND_LONG" and m.command == 511
+                    and m.param2 == 0]
     text = str(info.value)
     assert "\n" not in text and "GLOBAL_POSITION_INT (33)" in text and "MISSION_CURRENT" in text
     assert "ACCEPTED" in text and "positions" in text
-    assert sorted(int(m.param1) for m in restored) == [33, 42]   # what we changed, set back
+    # what we changed, set back; to the default (0): GET_MESSAGE_INTERVAL is never answered here
+    assert sorted(int(m.param1) for m in restored) == [33, 42]
 
 
-def test_vehicle_streams_at_the_requested_rate_and_restore_sets_the_default_back():
+def test_vehicle_streams_at_the_requested_rate_and_restore_puts_back_what_was_read():
     with Vehicle("udpin:127.0.0.1:0", speedup=1, boot_seconds=0.0) as v:
         # opened as fly opens the embedded vehicle: a HEARTBEAT asked for, not waited up to 1 s for
         with open_vehicle_link(v.connect_url, None, None, poke=True) as link:
             rep = request_streams(link, [StreamSpec(376, 20.0, True, "relay")])
             assert rep.arrived(376) and rep.changed == (376,)
+            assert rep.before == {376: -1} and rep.notes == ()   # read first: ArduPilot's "off"
             with link.subscribe({"RELAY_STATUS"}) as sub:
                 t0 = time.monotonic()
                 n = 0
@@ -137,7 +141,7 @@ def test_vehicle_streams_at_the_requested_rate_and_restore_sets_the_default_back
             assert 12 <= n <= 28                       # ~20 Hz
             rep.restore(link)
             time.sleep(0.3)
-            assert link.wait("RELAY_STATUS", timeout=0.5) is None   # off again (not asked by default)
+            assert link.wait("RELAY_STATUS", timeout=0.5) is None   # off again (-1, as read)
 
 
 def test_flight_streams_follow_the_countermeasure_kind():

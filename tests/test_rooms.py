@@ -28,7 +28,7 @@ ALLOWED = {
 #: scheduler (progress, the stage costs of stage_plan, the vehicle's reports), the mission model and
 #: its files
 REPLAY_READS = {"mission.flight.records", "mission.flight.progress", "mission.flight.stage_plan",
-                "mission.link.items", "mission.flight.vehicle_reports",
+                "mission.link.items", "mission.flight.vehicle_reports", "mission.flight.stage_truth",
                 "mission.link.files", "mission.link.plan_file", "mission.link.output_watch"}
 
 

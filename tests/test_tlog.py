@@ -130,7 +130,7 @@ def flights(route, tmp_path_factory):
                      ("px4", dict(seed=1, autopilot="px4")),
                      ("servo", dict(seed=2, actuator="servo:9:1900:1100"))):
         tlog = tmp / f"{name}.tlog"
-        r = fly(SIMPLE, route=route, speedup=100, tlog=tlog, rrd=tmp / f"{name}.rrd",
+        r = fly(SIMPLE, route=route, speedup=20, tlog=tlog, rrd=tmp / f"{name}.rrd",
                 vehicle_options=FAST, **kw)
         assert r.completed, r.message
         out[name] = (r, str(tlog), str(tmp / f"{name}.rrd"))
@@ -382,11 +382,13 @@ def test_scripted_tlog_stage_by_stage(route, tmp_path):
                   ("STOP", 2, 0, 1), ("REACHED", 2, 0, 1), ("MISSED", 4, 0, 3),
                   ("COMMAND_FAILED", 5, None, None), ("COMMAND_FAILED", 6, None, None),
                   ("ATTACK", 7, 1, 3), ("REACHED", 7, 1, 3), ("REACHED", 8, None, None),
-                  ("COMPLETE", None, None, None), ("UNCONFIRMED", 3, 0, 2),
-                  ("UNCONFIRMED", 5, 1, 1), ("UNCONFIRMED", 6, 1, 2), ("UNCONFIRMED", 7, 1, 3)]
-    # no RELAY_STATUS in this log: as live, no stage's switch was shown by the vehicle (seq 2
-    # defended and its DETECTED says the countermeasure was on; seq 4 was missed)
-    assert [d.confirmed for d in r.stages] == [True, False, None, False, False, False]
+                  ("COMPLETE", None, None, None)]
+    # no RELAY_STATUS in this log: as live, nothing is claimed of the switches the vehicle never
+    # reported (None, said in the note; seq 2 defended and its DETECTED says the countermeasure
+    # was on; seq 4 was missed), and no stage is flagged UNCONFIRMED on no evidence
+    assert [d.confirmed for d in r.stages] == [True, None, None, None, None, None]
+    assert all("no output report" in r.stages[i].note for i in (1, 3, 4, 5))
+    assert all(d.applied is None and math.isnan(d.state_fraction) for d in r.stages[1:])
     assert all(math.isnan(d.switch_latency) for d in r.stages)
     failed = [e.text for e in r.events if e.kind == "COMMAND_FAILED"]
     assert failed == [f"{off}: TIMEOUT after 4 send(s)", f"{on}: MAV_RESULT_FAILED after 1 send(s)"]

@@ -35,8 +35,8 @@ pytestmark = pytest.mark.timeout(120)
 ROOT = Path(__file__).resolve().parents[1]
 SIMPLE = ROOT / "missions" / "simple.json"
 FAST = dict(boot_seconds=0.05, prearm_seconds=0.05)
-NEVER_ON = "RELAY_STATUS never showed the countermeasure on during the stage"
-NEVER_OFF = "RELAY_STATUS never showed the countermeasure off during the stage"
+NEVER_ON = "RELAY_STATUS showed the countermeasure off for 100% of the stage's samples"
+NEVER_OFF = "RELAY_STATUS showed the countermeasure on for 100% of the stage's samples"
 
 
 @pytest.fixture(scope="module")
@@ -169,21 +169,23 @@ def write_confirm_script(path: Path, rm, *, end: bool = True) -> None:
 
 
 def test_scripted_confirmation_stage_by_stage(route, tmp_path):
-    """The latency runs from our command's send (the live decision comes just before it), not
-    from the MISSION_CURRENT; a report just after the close confirms once the flight is over;
-    a defended stage with a detection but no "on" report is confirmed, without a latency."""
+    """Once the flight is over, stages are judged in the vehicle's time (mission.flight.
+    stage_truth): with one MISSION_CURRENT per 1 s stage and reports 0.5 s apart, a stage's
+    vehicle-time window is known only to a second, less than its switch allowance, so nothing
+    is claimed of the switches (None, the note says why; no UNCONFIRMED on no evidence), except
+    the defended stage whose DETECTED shows the countermeasure on (seq 5); the first stage has
+    no MISSION_CURRENT before it (its start unknown)."""
     path = tmp_path / "confirm.tlog"
     write_confirm_script(path, route.roadmap)
     r = tlog_to_flight(path, route.roadmap, route=route)
     assert [d.seq for d in r.stages] == list(PLAN) and r.completed
-    assert [d.confirmed for d in r.stages] == [True, False, True, True, True, True]
-    lat = [d.switch_latency for d in r.stages]
-    assert lat == pytest.approx([0.04, math.nan, 0.04, math.nan, 1.04, 0.04], abs=1e-5,
-                                nan_ok=True)
-    assert unconfirmed(r) == [(3, 0, 2, NEVER_OFF)]
-    kinds = [e.kind for e in r.events]
-    assert kinds.index("UNCONFIRMED") > kinds.index("COMPLETE")
-    # confirmed is of our command; defend is the flown state: the report's (stage 3 on)
+    assert [d.confirmed for d in r.stages] == [None, None, None, True, None, None]
+    assert "start is unknown" in r.stages[0].note
+    assert all("no output report" in r.stages[i].note and "allowance" in r.stages[i].note
+               for i in (1, 2, 4, 5))
+    assert all(math.isnan(d.switch_latency) for d in r.stages)   # only a confirmed switch has one
+    assert unconfirmed(r) == []
+    # defend is the flown state: the report's (stage 3 on, though commanded off)
     assert [d.command for d in r.stages][1] == "DO_SET_RELAY(0, 0)" and r.stages[1].defend
 
 

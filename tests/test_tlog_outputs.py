@@ -163,8 +163,13 @@ def write_stations(path: Path, rm, reports: bool = True) -> None:
 
 
 def output_note(note: str) -> str:
-    """A stage's note without the position cross-check (the script's positions stay at S)."""
-    return "; ".join(x for x in note.split("; ") if not x.endswith("off the stage's leg"))
+    """A stage's note without the position cross-check (the script's positions stay at S) and
+    the vehicle-time judgement's notes (tests/test_stage_truth.py: one MISSION_CURRENT per
+    stage here, so nothing is claimed of the switches)."""
+    return "; ".join(x for x in note.split("; ") if not x.endswith("off the stage's leg")
+                     and not x.startswith(("the vehicle's time of", "no output report",
+                                           "the vehicle reported the countermeasure",
+                                           "cost from the vehicle-reported")))
 
 
 def test_reports_win_and_other_stations_switch(route, tmp_path):
@@ -361,7 +366,7 @@ def test_px4_actuator_output_report(route, tmp_path):
     stuck = tlog_to_flight(px4_variant(tmp_path, "stuck.tlog", True, False), SIMPLE, route=route)
     assert [d.defend for d in stuck.stages] == [False] * 6
     assert stuck.cost == pytest.approx(60.0)
-    assert [d.note for d in stuck.stages if d.note] == \
+    assert [output_note(d.note) for d in stuck.stages if output_note(d.note)] == \
         ["flown undefended: the vehicle reported it off after the command"] * 4
     moved = tlog_to_flight(px4_variant(tmp_path, "moved.tlog", True, True), SIMPLE, route=route)
     assert [d.defend for d in moved.stages] == commanded
@@ -374,8 +379,8 @@ def test_px4_actuator_output_report(route, tmp_path):
     assert [d.confirmed for d in r.stages] == [d.confirmed for d in unmapped.stages] == [None] * 6
     assert [d.confirmed for d in stuck.stages] == [not c for c in commanded]
     assert [(e.seq, e.text) for e in stuck.events if e.kind == "UNCONFIRMED"] == [
-        (d.seq, "ACTUATOR_OUTPUT_STATUS/SERVO_OUTPUT_RAW never showed the countermeasure on "
-         "during the stage") for d, c in zip(stuck.stages, commanded) if c]
+        (d.seq, "ACTUATOR_OUTPUT_STATUS/SERVO_OUTPUT_RAW showed the countermeasure off for "
+         "100% of the stage's samples") for d, c in zip(stuck.stages, commanded) if c]
     assert all(d.confirmed and d.switch_latency > 0 for d in moved.stages)
     assert not [e for f in (r, moved, unmapped) for e in f.events if e.kind == "UNCONFIRMED"]
 
@@ -476,7 +481,11 @@ def test_second_station_switches_the_relay_in_flight(tmp_path):
     merged = merge_sent(main, st.sent, tmp_path / "merged.tlog")
     outs = [(d.path_index, d.stage, truth[d.seq], d.attack, d.detected) for d in live.stages]
     want_costs = [c for c, _ in flown_costs(route, live.edges, outs)]
-    assert sum(want_costs) > live.cost
+    assert sum(want_costs) > sum(30.0 if d.defend else 10.0 for d in live.stages)  # S[.][NA]
+    # the live record costs what the vehicle did too (issue 20): its reports showed the relay on
+    assert live.cost == pytest.approx(sum(want_costs))
+    assert live.stages[k].applied is True and live.stages[k].confirmed is False
+    assert "cost from the vehicle-reported state" in live.stages[k].note
     for name, path in (("merged", merged),
                        ("command", without_reports(merged, tmp_path / "command.tlog")),
                        ("reports", main)):
@@ -487,7 +496,7 @@ def test_second_station_switches_the_relay_in_flight(tmp_path):
         assert r.cost == pytest.approx(sum(want_costs)), name
         assert [(d.command, d.ack, d.release) for d in r.stages] == \
             [(d.command, d.ack, d.release) for d in live.stages], name
-        assert r.stages[k].note.startswith("flown defended"), (name, r.stages[k].note)
+        assert output_note(r.stages[k].note).startswith("flown defended"), (name, r.stages[k].note)
         if name != "command":      # the vehicle showed our commands (before the other's switch)
             assert [d.confirmed for d in r.stages] == [d.confirmed for d in live.stages], name
         ext = [e for e in r.events if e.kind == "EXTERNAL_SWITCH"]
@@ -497,8 +506,10 @@ def test_second_station_switches_the_relay_in_flight(tmp_path):
             assert [(e.seq, e.text) for e in ext] == \
                 [(st.stage, f"{ON} from 254/1 {OK}: countermeasure on")], name
     bare = tlog_to_flight(without_reports(main, tmp_path / "bare.tlog"), low, route=route)
-    key = lambda f: [(d.seq, d.defend, d.command, d.ack, d.release, d.cost) for d in f.stages]
-    assert key(bare) == key(live) and bare.cost == pytest.approx(live.cost)
+    key = lambda f: [(d.seq, d.defend, d.command, d.ack, d.release) for d in f.stages]
+    # with neither the reports nor the other's command, only our decisions are known: their cost
+    assert key(bare) == key(live) and all(d.applied is None for d in bare.stages)
+    assert bare.cost == pytest.approx(sum(30.0 if d.defend else 10.0 for d in live.stages))
     # the rebuilt recording logs the other station's switch among its events
     conv = convert_tlog(merged, tmp_path / "merged.rrd", low, route=route)
     texts = [x["text"][0] for x in rows(conv.rrd, ent.EVENTS)]

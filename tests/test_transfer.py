@@ -193,13 +193,16 @@ def test_total_loss_times_out_after_the_retries():
             assert "no MISSION_REQUEST after MISSION_COUNT (4 tries, 0.2 s apart)" in str(ei.value)
             assert 0.75 <= elapsed <= 1.4, elapsed                    # 4 x 0.2 s
             assert proxy.stats["up"].cut >= 4
-            # cut in the middle of a transfer: stalls after (retries + 1) * item_timeout
+            # cut in the middle of a transfer: stalls after the backed-off waits (0.05 s twice, then
+            # doubled, capped at timeout); a silent vehicle is not restarted, and not cleared either
             proxy.cut = False
             proxy.cut_after(60, "up")
-            with pytest.raises(TransferError, match=r"upload stalled after item \d+ of 400") as ei:
+            with pytest.raises(TransferError, match=r"upload stalled after item \d+ of 400: no request after 4 "
+                                                    r"re-sends \(waits 0.05, 0.05, 0.1, 0.2, 0.4 s\)") as ei:
                 upload(link, make_items(400), item_timeout=0.05, retries=4, progress=False)
             stalled = time.monotonic() - proxy.cut_time
-            assert ei.value.result == MissionResult.TIMEOUT and 0.22 <= stalled <= 0.8, stalled  # 5 x 0.05 s
+            assert ei.value.result == MissionResult.TIMEOUT and 0.75 <= stalled <= 1.4, stalled  # 0.8 s of waits
+            assert "restart" not in str(ei.value) and "not cleared (the vehicle was silent)" in str(ei.value)
             proxy.cut = False                                          # restored at run time
             assert upload(link, make_items(30), item_timeout=0.05, progress=False).verified
         finally:

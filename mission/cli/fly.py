@@ -75,6 +75,10 @@ def _register_fly(sub: argparse._SubParsersAction) -> None:
                    help="bake the decisions into the mission (DO items); no live switching")
     f.add_argument("--end", choices=("land", "rtl", "loiter"), default="land",
                    help="end action at the goal (default land)")
+    f.add_argument("--on-abort", choices=("rtl", "land"), default="rtl",
+                   help="what an armed vehicle is told when the sortie must be abandoned (an "
+                   "error or a timeout), after the countermeasure is switched off: rtl "
+                   "(default) or land where it is; the exit message says what the vehicle reported")
     f.add_argument("--signing-key", metavar="FILE", default=None, help="MAVLink 2 signing key file")
     f.add_argument("--backend", choices=("pymavlink", "mavsdk"), default="pymavlink",
                    help="mission upload implementation")
@@ -87,6 +91,10 @@ def _register_fly(sub: argparse._SubParsersAction) -> None:
                    "reported at once by the vehicle or the attacker) or gnss-crosscheck (GPS_RAW_INT "
                    "vs GPS2_RAW / the EKF, detected after a dwell, then the autopilot switched to "
                    "the healthy receiver; makes attacks a gps-glitch)")
+    f.add_argument("--no-reboot", action="store_true",
+                   help="never reboot the autopilot for the countermeasure: gnss-crosscheck "
+                   "reboots ArduPilot when it needs one for a new (second) receiver, detected "
+                   "at boot only; with --no-reboot it refuses up front instead, nothing changed")
     f.add_argument("--glitch-offset", default="30,30", metavar="N,E",
                    help="GPS glitch in metres north,east (default 30,30)")
     f.add_argument("--actuator", default=None, metavar="SPEC",
@@ -155,7 +163,7 @@ class PrintObserver:
              "COMMAND_FAILED", "UPLOADED", "MISSION_START", "INTERRUPTED", "INCOMPLETE",
              "PHYSICAL_ATTACK", "UNCONFIRMED", "STREAM_WARNING", "OUTPUT_CONFIGURED",
              "OUTPUT_RESTORE_FAILED", "COUNTERMEASURE", "MITIGATED", "MITIGATION_FAILED",
-             "COUNTERMEASURE_RESTORE_FAILED"}
+             "COUNTERMEASURE_RESTORE_FAILED", "REBOOT"}
 
     def __init__(self, stream: Any = None):
         self.stream = stream or sys.stdout
@@ -262,8 +270,9 @@ def run_fly(args: argparse.Namespace) -> int:
                      physical_attack=args.physical_attack, glitch_offset=args.glitch_offset,
                      actuator=args.actuator, autopilot=args.autopilot, solver=args.solver,
                      timeout=args.timeout, route=route, configure_output=args.configure_output,
-                     countermeasure=args.countermeasure,
-                     defend_policy=getattr(args, "defend_policy", None))
+                     countermeasure=args.countermeasure, no_reboot=getattr(args, "no_reboot", False),
+                     defend_policy=getattr(args, "defend_policy", None),
+                     on_abort=getattr(args, "on_abort", "rtl"))
     except FlightInterrupted as exc:
         if recorder is not None:
             recorder.close()

@@ -63,7 +63,9 @@ def fly(roadmap_or_path: Any, options: FlightOptions | None = None, **kwargs: An
 
     Telemetry: after connecting, the streams the scheduler reads are asked for and checked
     (:func:`mission.flight.session.prepare_telemetry`: ArduPilot sends none unasked); every
-    interval changed is set back to the default at the end, also on errors and Ctrl-C.
+    interval changed is set back at the end to what it was before (read first with
+    MAV_CMD_GET_MESSAGE_INTERVAL, so a ground station sharing the channel keeps its rates; the
+    default only where nothing could be read), also on errors and Ctrl-C.
     The steps are the methods of :class:`Sortie`: plan -> open_link -> prepare -> upload ->
     start -> schedule -> close -> result.
 

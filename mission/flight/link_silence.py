@@ -44,6 +44,8 @@ class LinkSilence(_Base):
         reconstruction applies, on the same clock; the loop's own check may come too late on
         a busy machine)."""
         t = arrival_time(msg)   # the stamp its .tlog record has
+        if self.timeline is not None:
+            self.timeline.feed(msg)
         a, self._wall_rx = self._wall_rx, t
         self._last_rx = time.monotonic()
         mtype = msg.get_type()

@@ -94,11 +94,15 @@ class FlightOptions:
     meta-game solver or an already solved route; ``bake``: decisions baked into the mission;
     ``end``: "land" | "rtl" | "loiter"; ``actuator``: the countermeasure output (``relay:0``,
     ...); ``countermeasure``: the countermeasure plugin's name ("relay", "gnss-crosscheck";
-    :mod:`mission.flight.countermeasures`) or an instance; ``fence``: upload the roadmap
-    world's geofence and rally points after the mission (``--no-fence``: False);
+    :mod:`mission.flight.countermeasures`) or an instance; ``no_reboot``: never reboot the
+    autopilot for the countermeasure (``--no-reboot``: gnss-crosscheck then refuses in one line,
+    before changing anything, when ArduPilot needs a reboot for a new receiver); ``fence``:
+    upload the roadmap world's geofence and rally points after the mission (``--no-fence``: False);
     ``defend_policy``: None (the equilibrium y_k*) or a fixed "always" / "never" for every
     stage (``--defend-policy``; calibration flights force the stage condition with it, and
-    the stopping state still switches off after the L-th detection).
+    the stopping state still switches off after the L-th detection); ``on_abort``: "rtl" |
+    "land", what an airborne vehicle is told when the sortie must be abandoned (after the
+    countermeasure is switched off; ``--on-abort``).
     """
 
     seed: int | None = None
@@ -108,8 +112,10 @@ class FlightOptions:
     end: str = "land"
     actuator: Any = None
     countermeasure: Any = "relay"
+    no_reboot: bool = False
     fence: bool = True
     defend_policy: str | None = None
+    on_abort: str = "rtl"
     link: LinkOptions = field(default_factory=LinkOptions)
     attack: AttackOptions = field(default_factory=AttackOptions)
     recording: RecordingOptions = field(default_factory=RecordingOptions)

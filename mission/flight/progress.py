@@ -9,7 +9,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
-__all__ = ["ScheduleOutcome", "ProgressRules", "noticed_silence", "nominal_give_up", "MISSION_COMPLETE"]
+__all__ = ["ScheduleOutcome", "ProgressRules", "noticed_silence", "nominal_give_up", "MISSION_COMPLETE",
+           "landed_at_goal", "DISARM_WAIT"]
 
 
 @dataclass(frozen=True)
@@ -57,6 +58,26 @@ def nominal_give_up(first: float, last: float, sends: int, timeout: float,
     reconstruction judge link silences against this same end."""
     step = (last - first) / (sends - 1) if sends > 1 else timeout
     return in_progress_at + 4 * step if in_progress_at is not None else last + step
+
+
+#: metres (horizontal) and metres above home within which a disarmed vehicle is "landed at the
+#: goal" (ArduCopter lands within a metre or two of its NAV_LAND point in SITL)
+GOAL_RADIUS, GROUND_ALT = 15.0, 3.0
+#: s after a disarm with stages unseen that a position may take to arrive (then: incomplete)
+DISARM_WAIT = 3.0
+
+
+def landed_at_goal(mission, lat: float, lon: float, alt: float) -> bool:
+    """The position ``lat, lon`` (deg), ``alt`` (m above home) is on the ground at the landing
+    point of ``mission`` (its last item, a NAV_LAND with a position; False for other ends)."""
+    import math
+
+    last = mission.items[-1] if mission.items else None
+    if last is None or last.command != 21 or not (last.x or last.y) or not math.isfinite(lat):
+        return False
+    dn = (last.x / 1e7 - lat) * 111319.49
+    de = (last.y / 1e7 - lon) * 111319.49 * math.cos(math.radians(lat))
+    return math.hypot(dn, de) <= GOAL_RADIUS and alt <= GROUND_ALT
 
 
 class ProgressRules:
@@ -131,15 +152,42 @@ class ProgressRules:
         if armed and not self.armed_seen:
             self.armed_seen = True
             self.event("ARMED")
-        elif not armed and self.armed_seen and not self.done:
+        elif not armed and self.armed_seen and not self.done and \
+                getattr(self, "disarmed_at", None) is None:
             self.event("DISARMED")
             done = self.next_idx >= len(self.keys)
             if done:
                 self._start_end()
-            elif self.open_idx is not None:
-                self._close(self.open_idx)
-            self._finish(done, "landed and disarmed" if done else
-                         "the vehicle disarmed before the end of the mission")
+                self._finish(True, "landed and disarmed")
+            else:       # stages unseen: where did it land? (the next position tells)
+                self.disarmed_at = self.msg_arrival()
+
+    def msg_arrival(self) -> float:
+        """Hook: the arrival (s, the host's record clock) of the message being handled."""
+        return 0.0
+
+    def _landed_position(self, lat: float, lon: float, alt: float) -> None:
+        """A position after a disarm with stages unseen (the link was down): landed at the
+        goal of a mission that ends with a landing means the vehicle flew it all (the unseen
+        stages are booked missed); anywhere else it did not."""
+        if getattr(self, "disarmed_at", None) is None or self.done:
+            return
+        unseen = len(self.keys) - self.next_idx
+        if landed_at_goal(self.mission, lat, lon, alt):
+            self._start_end()
+            self._finish(True, f"landed at the goal and disarmed; {unseen} stage(s) flown while "
+                               "the link was down (missed)")
+        else:
+            self._disarmed_short()
+
+    def _disarmed_short(self) -> None:
+        """A disarm with stages unseen and no sign of the goal (position elsewhere, or none
+        came in time): the mission was not completed."""
+        if self.done:
+            return
+        if self.open_idx is not None:
+            self._close(self.open_idx)
+        self._finish(False, "the vehicle disarmed before the end of the mission")
 
     def _on_current(self, seq: int, state: int) -> None:
         idx = self.index_of.get(seq)
@@ -148,6 +196,8 @@ class ProgressRules:
                 self._start(idx, late=self.loss_since_mc)
         elif seq > self.last_seq and (self.armed_seen or self.next_idx > 0):
             self._start_end()
+        elif self.next_idx > 0:      # a step back (ArduCopter's reset to item 1 after landing):
+            return                   # it tells nothing of the stages flown while unheard
         self.loss_since_mc = False
         if state == MISSION_COMPLETE and self.armed_seen and self.mission.end == "loiter" \
                 and self.next_idx >= len(self.keys):

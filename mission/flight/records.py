@@ -78,9 +78,20 @@ class StageDecision:
     detected : the vehicle reported a detection (DETECTED) on this leg.
     cost : S^k entry incurred (field accounting; see the module docstring).
     note : anything unusual (one line).
-    confirmed : the vehicle's own report of the output (RELAY_STATUS, SERVO_OUTPUT_RAW,
-        ACTUATOR_OUTPUT_STATUS; :mod:`mission.link.output_watch`) showed the commanded state during
-        the stage (True), never did (False: flagged), or nothing reports the output (None).
+    confirmed : judged in the vehicle's time (:mod:`mission.flight.stage_truth`): every sample
+        of the vehicle's own report of the output (RELAY_STATUS, SERVO_OUTPUT_RAW,
+        ACTUATOR_OUTPUT_STATUS) within the stage, less the documented switch allowance at each
+        end, showed the decided state (True), one did not (False: flagged), or no sample fell
+        in the stage / nothing reports the output / the stage was missed (None; ``note`` says
+        why).
+    state_fraction : share of those samples in the decided state (NaN without samples).
+    late : the vehicle reported the switch to the decided state more than the allowance after
+        the stage's earliest possible start (None: no sample to tell).
+    applied : the state most of those samples show (None: unknown); where it differs from
+        ``defend`` the stage's cost is taken from it and the note says so.
+    decided : the draw's decision (y_k* with the stage's uniform) where it is not what was
+        flown: a missed stage keeps the countermeasure as it was (``defend``), ``decided`` is
+        what the scheduler would have commanded.
     switch_latency : measured wall seconds from the stage's start (its command's first send; a
         baked stage: the arrival of its MISSION_CURRENT) to the arrival of the first report
         showing the commanded state, on the link's arrival stamps (the .tlog's); NaN when not
@@ -139,6 +150,10 @@ class StageDecision:
     distance: float = math.nan
     climb: float = math.nan
     on_seconds: float = math.nan
+    state_fraction: float = math.nan
+    late: bool | None = None
+    applied: bool | None = None
+    decided: bool | None = None
 
     @property
     def missed(self) -> bool:

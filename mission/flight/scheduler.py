@@ -44,7 +44,9 @@ from mission.flight.vehicle_reports import ReportReader
 from mission.link.io import arrival_time, tlog_time
 from mission.link.items import NAV_LOITER_UNLIM
 from mission.flight.link_silence import LinkSilence
+from mission.flight.progress import DISARM_WAIT
 from mission.flight.stages import ScheduleOutcome, StageBook
+from mission.flight.stage_truth import VehicleTimeline
 from mission.flight.switching import Switching
 from mission.flight.stage_plan import decide, draw_uniforms, stage_keys
 
@@ -99,6 +101,9 @@ class Scheduler(LinkSilence, Switching, StageBook):
                  countermeasure: Any = None, defend_policy: str | None = None):
         self.route, self.mission, self.rm = route, mission, route.roadmap
         self.watch, self._unconfirmed_flagged = watch, False
+        # every vehicle message in arrival order: the stages judged in the vehicle's time
+        self.timeline = (VehicleTimeline(watch.actuator, watch.channel)
+                         if watch is not None and watch.can_confirm else None)
         # the switch-confirmation window of each stage, on the clock of the .tlog stamps (the
         # watch's): opened at its command's first send (else the opening message's arrival),
         # closed at the closing message's arrival; the flight over at the last one's arrival
@@ -135,6 +140,7 @@ class Scheduler(LinkSilence, Switching, StageBook):
         self.release_at: float | None = None
         self.armed_seen, self.done, self.completed, self.ended = False, False, False, False
         self.message = ""
+        self.disarmed_at: float | None = None     # a disarm with stages unseen (arrival)
         self.lost_at: float | None = None
         self.loss_since_mc = False
         self.link_losses: list[list[float]] = []
@@ -199,6 +205,8 @@ class Scheduler(LinkSilence, Switching, StageBook):
         self.pos = (m.lat / 1e7, m.lon / 1e7, m.relative_alt / 1000.0, vt,
                     m.vx / 100.0, m.vy / 100.0, m.vz / 100.0)
         t = wall - self.t0
+        if self.disarmed_at is not None:
+            self._landed_position(*self.pos[:3])
         self.positions.append((t, self.pos[0], self.pos[1], self.pos[2]))
         self._notify("on_position", t, self.pos[0], self.pos[1], self.pos[2])
         self._clock.append((wall, vt))
@@ -297,6 +305,9 @@ class Scheduler(LinkSilence, Switching, StageBook):
             for kind, seq in self.countermeasure.feed(m, self):   # a measured detection
                 self._on_report(kind, seq)
 
+    def msg_arrival(self) -> float:
+        return self._msg_wall
+
     def _finish(self, completed: bool, message: str) -> None:
         if self.done:
             return
@@ -322,6 +333,10 @@ class Scheduler(LinkSilence, Switching, StageBook):
                 self._finish(False, "stopped")
                 break
             self._check_link()
+            if self.disarmed_at is not None and tlog_time() > self.disarmed_at + DISARM_WAIT:
+                self._msg_wall = tlog_time()
+                self._disarmed_short()
+                break
             wait = 0.05
             if self.release_at is not None:
                 wait = max(0.0, min(wait, self.release_at - time.monotonic()))

@@ -20,6 +20,8 @@ from mission.link.io import tlog_time
 from mission.link.items import is_nav_command
 from mission.link.output_watch import CONFIRM_GRACE, stage_confirmation, unconfirmed_text
 from mission.flight.stage_plan import decide, flown_costs, stage_costs
+from mission.flight.stage_truth import applied_cell, judge_stages, with_truth
+from mission.flight.stage_truth import unconfirmed_text as truth_text
 
 if TYPE_CHECKING:
     from mission.flight.scheduler import Scheduler
@@ -65,7 +67,8 @@ class StageBook(ProgressRules, _Base):
         return StageDecision(p, int(e), (self.rm.node_ids[a], self.rm.node_ids[b]), k,
                              self.seq_of[idx], self.now(), vt, lat, lon, alt, self.l[p],
                              d.defend_probability, self.u[(p, k)], bool(defend), self.stopped[p],
-                             source, off_leg=off, note=note)
+                             source, off_leg=off, note=note,
+                             decided=bool(d.defend) if source == "missed" else None)
 
     def _off_leg(self, idx: int) -> float:
         """Cross-check with GLOBAL_POSITION_INT: distance (m) from the last known position to the
@@ -164,16 +167,21 @@ class StageBook(ProgressRules, _Base):
         self.decisions[idx] = replace(d, confirmed=ok, switch_latency=lat)
 
     def _flag_unconfirmed(self) -> None:
-        """End of the flight: a stage whose switch the vehicle never showed is flagged (once);
-        a report that arrived just after a short stage closed still counts (CONFIRM_GRACE)."""
+        """End of the flight: every stage judged in the vehicle's time on all the reports
+        (:mod:`mission.flight.stage_truth`, the rule the .tlog rebuild applies); a stage whose
+        samples did not all show the decided state is flagged (once)."""
         if self._unconfirmed_flagged or self.watch is None or not self.watch.can_confirm:
             return
         self._unconfirmed_flagged = True
         for i in sorted(self.decisions):
-            self._confirm(i, grace=CONFIRM_GRACE)
-            d = self.decisions[i]
-            if d.confirmed is False:      # (the note stays the scheduler's own, as rebuilt)
-                self.event("UNCONFIRMED", unconfirmed_text(self.watch.types, d.defend), d.seq, i)
+            self._confirm(i, grace=CONFIRM_GRACE)     # the wall-clock switch latency
+        idxs = sorted(self.decisions)
+        truths = judge_stages(self.timeline, self.mission, [self.decisions[i] for i in idxs])
+        for i, truth in zip(idxs, truths):
+            # (the final judgement is the result's; an observer was told each stage at its close)
+            self.decisions[i] = d = with_truth(self.decisions[i], truth)
+            if d.confirmed is False:
+                self.event("UNCONFIRMED", truth_text(self.watch.types, d), d.seq, i)
 
     def _after_cost(self, idx: int) -> float:
         p, k = self.keys[idx]
@@ -202,8 +210,9 @@ class StageBook(ProgressRules, _Base):
         if self.done or self.ended:
             self._flag_unconfirmed()
         idxs = sorted(self.decisions)
-        outs = [(self.decisions[i].path_index, self.decisions[i].stage, self.decisions[i].defend,
-                 self.decisions[i].attack, self.decisions[i].detected) for i in idxs]
+        outs = [(self.decisions[i].path_index, self.decisions[i].stage,
+                 applied_cell(self.decisions[i]), self.decisions[i].attack,
+                 self.decisions[i].detected) for i in idxs]
         for i, (cost, _) in zip(idxs, flown_costs(self.route, self.mission.edges, outs)):
             if self.decisions[i].cost != cost:
                 self.decisions[i] = replace(self.decisions[i], cost=cost)

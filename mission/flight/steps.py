@@ -87,6 +87,8 @@ class Sortie:
         if o.attack.physical_attack is not None and o.attack.physical_attack not in PHYSICAL_ATTACKS:
             raise MissionError(f"--physical-attack {o.attack.physical_attack!r}: use "
                                + " or ".join(PHYSICAL_ATTACKS))
+        if o.on_abort not in ("rtl", "land"):
+            raise MissionError(f"--on-abort {o.on_abort!r}: use rtl or land")
         if o.defend_policy not in (None,) + DEFEND_POLICIES:
             raise MissionError(f"--defend-policy {o.defend_policy!r}: use one of "
                                + ", ".join(DEFEND_POLICIES))
@@ -194,8 +196,17 @@ class Sortie:
 
     def prepare(self) -> None:
         """Streams and the output report (before the upload: a refusal leaves the vehicle as it
-        was), the physical attack's probe."""
+        was), the physical attack's probe. First the countermeasure's boot-time parameters: when
+        the autopilot must reboot for them (ArduPilot's second GNSS receiver) it is rebooted here,
+        one REBOOT line, and everything after is asked of the link that comes back."""
         o = self.o
+        self.cm.bind(lambda: self.sched.link if self.sched is not None else self.link, self.t0)
+        why = self.cm.configure(self.link, reboot=not o.no_reboot)
+        if why:
+            from mission.link.reboot import reboot
+
+            self.early("REBOOT", why)
+            self.link = reboot(self.link, reopen=reconnector(self.url, self.key, self.tlog_w)).link
         self.streams, self.watch, self.out_change, notes = prepare_telemetry(
             self.link, self.mission.actuator, configure_output=o.link.configure_output)
         self.told = [("STREAMS", ", ".join(f"{s.name} {s.rate_hz:g} Hz ({s.method} {s.ack})"
@@ -205,7 +216,6 @@ class Sortie:
             self.told.append(("OUTPUT_CONFIGURED", f"{c.name} = {c.value:g} (was {c.previous:g}; "
                                                    "restored at the end)"))
         self.told += [("STREAM_WARNING", note) for note in notes]
-        self.cm.bind(lambda: self.sched.link if self.sched is not None else self.link, self.t0)
         self.told += self.cm.prepare(self.link)
         if o.link.backend == "mavsdk":             # the observer has its plan already
             self._tell()
@@ -293,14 +303,13 @@ class Sortie:
         """The scheduler (listening from now on), then ArduPilot: GUIDED -> arm -> takeoff ->
         AUTO; PX4 and others: arm -> ``MAV_CMD_MISSION_START``. Arming is retried while the
         pre-arm checks refuse (ArduCopter's EKF needs ~40 s after boot)."""
-        from mission.link.command import arm, mission_start, set_mode, takeoff
+        from mission.flight.abort import take_off
+        from mission.link.command import arm, mission_start, set_mode
 
         self._make_scheduler()
         link = self.link
-        if link.autopilot == AUTOPILOT_ARDUPILOT:
-            set_mode(link, "GUIDED")
-            arm(link, retry_interval=0.25, prearm_timeout=90.0)
-            takeoff(link, self.mission.altitude)
+        if link.autopilot == AUTOPILOT_ARDUPILOT:   # refusals after lost ACKs checked on the vehicle
+            take_off(link, self.mission.altitude, self.early)
             self.early("TAKEOFF", f"to {self.mission.altitude:g} m")
             set_mode(link, "AUTO")
         else:
@@ -313,6 +322,28 @@ class Sortie:
         out = self.sched.run(timeout=self.timeout)
         if out.cm_on:
             self.sched.switch_off()
+        if not out.completed:            # still armed (a timeout): never just left in the air
+            said = self._abandon()
+            if said:
+                self.sched.message = f"{self.sched.message}; {said}"
+
+    def _abandon(self) -> str | None:
+        """An armed vehicle told to RTL / LAND (``on_abort``), countermeasure off first
+        (:func:`mission.flight.abort.abandon`); the account, also an ``ABORT`` event."""
+        from mission.flight.abort import abandon
+
+        link = self.sched.link if self.sched is not None else self.link
+        if link is None or self.mission is None:
+            return None
+        off = ((lambda: self.sched.switch_off(0.5)) if self.sched is not None
+               else (lambda: switch_off_once(link, self.mission.actuator)))
+        try:
+            said = abandon(link, link.autopilot == AUTOPILOT_PX4, self.o.on_abort, off)
+        except Exception as exc:  # noqa: BLE001 - the original error is the one to report
+            said = f"abandoning failed: {type(exc).__name__}: {exc}"
+        if said:
+            self.early("ABORT", said)
+        return said
 
     def close(self) -> None:
         """The GPS glitch off first (never left behind), the output function and the stream
@@ -345,12 +376,15 @@ class Sortie:
             self.schedule()
         except KeyboardInterrupt:
             raise self._interrupted() from None
-        except BaseException:
-            if self.sched is not None:  # best effort: never leave the countermeasure on
+        except BaseException as exc:
+            said = self._abandon()      # countermeasure off; an armed vehicle told RTL / LAND
+            if said is None and self.sched is not None:  # never leave the countermeasure on
                 try:
                     self.sched.switch_off(0.5)
                 except Exception:  # noqa: BLE001 - the original error is the one to report
                     pass
+            if said and exc.args and isinstance(exc.args[0], str):
+                exc.args = (f"{exc.args[0]}; {said}",) + exc.args[1:]
             self.close()
             raise
         self.close()

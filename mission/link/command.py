@@ -11,12 +11,13 @@ anything but ``MAV_RESULT_ACCEPTED`` raises :class:`CommandError` naming the ``M
 from __future__ import annotations
 
 import time
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 from planner.errors import CommandError, LinkError
 
 from mission.link.items import Actuator
 from mission.link.connection import Link, mavlink, mavutil  # mission.link.connection selects the MAVLink 2 dialect first
+from mission.link.command_state import shows_airborne, shows_armed, shows_mode
 from mission.link.results import CommandResult, MavResult, mav_result
 
 __all__ = ["send_command", "command_name", "arm", "disarm", "set_mode", "takeoff", "mission_start",
@@ -64,7 +65,8 @@ def _vehicle_said(link: Link, since: int) -> str:
 
 def send_command(link: Link, command: int | str, params: Sequence[float] = (), *, timeout: float = 1.5,
                  retries: int = 5, check: bool = True, target_component: int | None = None,
-                 in_progress_timeout: float | None = None) -> CommandResult:
+                 in_progress_timeout: float | None = None,
+                 verify: Callable[[Link, int], str | None] | None = None) -> CommandResult:
     """Send a ``COMMAND_LONG`` and wait for its ``COMMAND_ACK`` (MAVLink command protocol).
 
     Parameters
@@ -84,6 +86,10 @@ def send_command(link: Link, command: int | str, params: Sequence[float] = (), *
     in_progress_timeout : float, optional
         After a ``MAV_RESULT_IN_PROGRESS`` ACK, how long to wait for the next ACK (default
         ``max(5, 4 * timeout)`` s); the command is not re-sent meanwhile.
+    verify : ``verify(link, n_text) -> evidence or None``, the vehicle's own state
+        (:mod:`mission.link.command_state`): a refusal of a *re-send*, or no ACK at all, is
+        believed only if it says None; else the command counts as ACCEPTED (the first send
+        worked and its ACK was lost), with the evidence in the result's message.
 
     Returns
     -------
@@ -135,10 +141,16 @@ def send_command(link: Link, command: int | str, params: Sequence[float] = (), *
                 break
             if result != MavResult.TIMEOUT or progress is not None:
                 break
+    note = ""
+    if verify is not None and result != MavResult.ACCEPTED and (attempts > 1 or result == MavResult.TIMEOUT):
+        evidence = verify(link, n_text)      # a lost ACK: the vehicle's own state decides
+        if evidence:
+            note = f" ({result.wire_name} to a re-send; {evidence})"
+            result = MavResult.ACCEPTED
     seconds = time.perf_counter() - t0
     res = CommandResult(cmd, result, attempts, seconds, progress,
                         int(getattr(ack, "result_param2", 0) or 0) if ack is not None else 0,
-                        f"{name}: {result.wire_name}")
+                        f"{name}: {result.wire_name}{note}")
     if check and not res.ok:
         if result == MavResult.TIMEOUT:
             raise _timeout_error(link, res, timeout, wait_progress)
@@ -180,7 +192,8 @@ def arm(link: Link, *, force: bool = False, timeout: float = 1.5, retries: int =
     tries = 0
     params = (1.0, _FORCE_MAGIC if force else 0.0)
     while True:
-        res = send_command(link, MAV_CMD_COMPONENT_ARM_DISARM, params, timeout=timeout, retries=retries, check=False)
+        res = send_command(link, MAV_CMD_COMPONENT_ARM_DISARM, params, timeout=timeout, retries=retries,
+                           check=False, verify=shows_armed(timeout))
         tries += 1
         if res.ok:
             return res
@@ -239,7 +252,13 @@ def set_mode(link: Link, mode: int | str, *, timeout: float = 1.5, retries: int 
     CommandError
         Unknown mode name, refused, or no ACK.
     """
-    return send_command(link, MAV_CMD_DO_SET_MODE, _mode_params(link, mode), timeout=timeout, retries=retries)
+    p = _mode_params(link, mode)
+    if link.autopilot == 12:
+        want, mask = (int(p[1]) << 16) | (int(p[2]) << 24), (0xFF << 16) | (0xFF << 24 if p[2] else 0)
+    else:
+        want, mask = int(p[1]), 0xFFFFFFFF
+    return send_command(link, MAV_CMD_DO_SET_MODE, p, timeout=timeout, retries=retries,
+                        verify=shows_mode(want, mask, str(mode), timeout))
 
 
 def takeoff(link: Link, altitude: float, *, timeout: float = 1.5, retries: int = 5) -> CommandResult:
@@ -250,7 +269,7 @@ def takeoff(link: Link, altitude: float, *, timeout: float = 1.5, retries: int =
     CommandError
     """
     return send_command(link, MAV_CMD_NAV_TAKEOFF, (0.0, 0.0, 0.0, NAN, NAN, NAN, float(altitude)),
-                        timeout=timeout, retries=retries)
+                        timeout=timeout, retries=retries, verify=shows_airborne(timeout))
 
 
 def mission_start(link: Link, first: int = 0, last: int = 0, *, timeout: float = 1.5, retries: int = 5) -> CommandResult:

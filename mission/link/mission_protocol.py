@@ -3,20 +3,21 @@
 Each transfer is driven from the link's reader thread: a subscription callback (or, on unsigned
 UDP links, a fast handler reading the request straight from the datagram) answers every request
 the moment it arrives; the caller's thread only sleeps until done or the deadline, then re-sends
-the last message (``retries`` times without progress) and updates the progress bar.
+the last message, restarts a stalled transfer, or gives up (:class:`mission.link.transfer_timing.Machine`;
+the rules are in :mod:`mission.link.mission_transfer`'s docstring), and updates the progress bar.
 """
 
 from __future__ import annotations
 
 import struct
 import sys
-import threading
 import time
 from typing import Any, Callable, Sequence
 
 from mission.link.items import MissionItem
 from mission.link.connection import Link, mavlink
 from mission.link.results import MissionResult, mission_result
+from mission.link.transfer_timing import Machine, Timing
 
 __all__ = ["item_to_message", "message_to_item", "ProgressBar", "Machine", "Upload", "Download", "opaque_id"]
 
@@ -97,101 +98,6 @@ class ProgressBar:
             self.bar.close()
 
 
-class Machine:
-    """Timer/retry half of a transfer: the reader thread drives the protocol (``on_msg``); the
-    caller's thread sleeps until done or until the deadline, then re-sends the last message."""
-
-    def __init__(self, link: Link, retries: int, mission_type: int):
-        self.link = link
-        self.retries = int(retries)
-        self.left = int(retries)
-        self.total_retries = 0
-        self.mission_type = int(mission_type)
-        self.lock = threading.Lock()
-        self.done = threading.Event()
-        self.deadline = 0.0
-        self.last_send: Callable[[], None] | None = None
-        self.last_wait = 0.0
-        self.result: MissionResult | None = None
-        self.message = ""
-        self.opaque_id = 0
-
-    def arm(self, msg: Any, wait: float) -> None:
-        """Send ``msg`` (a message, or a callable sending one) and expect an answer within ``wait``
-        s; a timeout re-sends it (call with ``lock`` held)."""
-        send = msg if callable(msg) else (lambda: self.link.send(msg))
-        self.last_send, self.last_wait = send, wait
-        self.deadline = time.monotonic() + wait
-        send()
-
-    def finish(self, result: MissionResult, message: str = "") -> None:
-        if not self.done.is_set():
-            self.result, self.message = result, message
-            self.done.set()
-
-    def progress(self) -> tuple[int, int]:
-        return 0, 0
-
-    def give_up(self) -> bool:
-        """Whether to end at a deadline without re-sending (the vehicle is at fault)."""
-        return False
-
-    def on_timeout(self) -> None:
-        self.finish(MissionResult.TIMEOUT, "timeout")
-
-    def run(self, bar: ProgressBar | None = None) -> None:
-        sub = self.link.subscribe(self.types, callback=self.on_msg)
-        self.attach(sub)
-        try:
-            with self.lock:
-                self.start()
-            while not self.done.is_set():
-                if self.link.closed:
-                    why = f" ({self.link.lost})" if self.link.lost else ""
-                    self.finish(MissionResult.NO_SYSTEM, f"link {self.link.url} closed{why}")
-                    break
-                now = time.monotonic()
-                with self.lock:
-                    dl = self.deadline
-                if now < dl:
-                    self.done.wait(min(dl - now, 0.1))
-                    if bar is not None:
-                        bar.update(*self.progress())
-                    continue
-                with self.lock:
-                    if self.done.is_set() or time.monotonic() < self.deadline:
-                        continue
-                    if self.left <= 0 or self.give_up():
-                        self.on_timeout()
-                        break
-                    self.left -= 1
-                    self.total_retries += 1
-                    assert self.last_send is not None
-                    self.arm(self.last_send, self.last_wait)
-        finally:
-            self.detach()
-            sub.close()
-            if bar is not None:
-                bar.update(*self.progress())
-
-    def wrong_type(self, msg: Any) -> bool:
-        return int(getattr(msg, "mission_type", 0)) != self.mission_type
-
-    types: frozenset[str] = frozenset()
-
-    def attach(self, sub: Any) -> None:
-        """Hook for fast handlers (after subscribing, before the first send)."""
-
-    def detach(self) -> None:
-        """Undo :meth:`attach`."""
-
-    def start(self) -> None:  # pragma: no cover - abstract
-        raise NotImplementedError
-
-    def on_msg(self, msg: Any) -> None:  # pragma: no cover - abstract
-        raise NotImplementedError
-
-
 _ITEM_INT = mavlink.MAVLink_mission_item_int_message
 _ITEM_ORDER = tuple(_ITEM_INT.ordered_fieldnames)
 _REQ_IDS = (mavlink.MAVLINK_MSG_ID_MISSION_REQUEST_INT, mavlink.MAVLINK_MSG_ID_MISSION_REQUEST)
@@ -207,12 +113,15 @@ def _item_payload(link: Link, item: MissionItem, mission_type: int) -> bytes:
     return raw.rstrip(b"\0") or raw[:1]
 
 
-class Upload(Machine):
-    types = _REQUESTS | {"MISSION_ACK"}
 
-    def __init__(self, link: Link, items: Sequence[MissionItem], mission_type: int, timeout: float,
-                 item_timeout: float, retries: int):
-        super().__init__(link, retries, mission_type)
+class Upload(Machine):
+    """MISSION_COUNT -> answer each request at once -> MISSION_ACK (rules: mission_transfer)."""
+
+    types = _REQUESTS | {"MISSION_ACK"}
+    verb = "upload"
+
+    def __init__(self, link: Link, items: Sequence[MissionItem], mission_type: int, timing: Timing):
+        super().__init__(link, timing, mission_type)
         self.n = len(items)
         self.fast = link.fast_path
         if self.fast:  # pre-packed payloads, framed per request by Link.send_payload
@@ -221,14 +130,18 @@ class Upload(Machine):
             self.msgs: list[Any] = [(lambda p=p: link.send_payload(73, cx, p)) for p in payloads]
         else:
             self.msgs = [item_to_message(link, it, mission_type=mission_type) for it in items]
-        self.timeout, self.item_timeout = float(timeout), float(item_timeout)
-        self.highest = -1
-        self.answered = bytearray(self.n)
         self.repeats = 0
         self.legacy = 0
-        self.nack: MissionResult | None = None
+        self.nack: MissionResult | None = None    # INVALID_SEQUENCE seen (the transfer stays open)
         self.stale_acks = 0
-        self.ack_missing = False
+        self.late_acks = 0          # ERROR / CANCELLED of an abandoned attempt, after a restart
+        self.ack_missing = False    # every item went out, no ACCEPTED came: only a download tells
+        self.ever_requested = False  # the vehicle took a MISSION_COUNT of ours (and may hold part of it)
+        self.reset()
+
+    def reset(self) -> None:
+        self.highest = -1
+        self.answered = bytearray(self.n)
         self.stray: int | None = None      # an out-of-range seq requested since the last good one
 
     def attach(self, sub: Any) -> None:
@@ -242,10 +155,13 @@ class Upload(Machine):
 
     def start(self) -> None:
         self.arm(self.link.mav.mission_count_encode(self.link.target_system, self.link.target_component,
-                                                    self.n, self.mission_type), self.timeout)
+                                                    self.n, self.mission_type), "count")
 
     def progress(self) -> tuple[int, int]:
         return self.highest + 1, self.n
+
+    def where(self) -> str:
+        return f"item {self.highest} of {self.n} requested last{self.restarted('MISSION_COUNT')}"
 
     def on_fast(self, msg_id: int, payload: bytes, src_system: int, src_component: int) -> bool:
         """A request read straight from the datagram (reader thread): answer it, as :meth:`on_msg`."""
@@ -262,6 +178,7 @@ class Upload(Machine):
 
     def _request(self, seq: int, legacy: bool) -> None:
         """Answer a request for ``seq`` (call with ``lock`` held)."""
+        self.heard = time.monotonic()
         if not 0 <= seq < self.n:
             # a late request of an earlier, abandoned transfer (it crossed our MISSION_COUNT) is
             # ignored, as MAVSDK does; if no request of this transfer follows before the next
@@ -269,15 +186,17 @@ class Upload(Machine):
             self.stray = seq
             return
         self.stray = None
+        self.ever_requested = True
         if legacy:
             self.legacy += 1
         if self.answered[seq]:
             self.repeats += 1
         self.answered[seq] = 1
-        if seq > self.highest:
+        fresh = seq > self.highest
+        if fresh:
             self.highest = seq
-            self.left = self.retries
-        self.arm(self.msgs[seq], self.item_timeout)
+            self.progressed()
+        self.arm(self.msgs[seq], "item", fresh)
 
     def on_msg(self, msg: Any) -> None:
         if self.wrong_type(msg):
@@ -286,20 +205,41 @@ class Upload(Machine):
         with self.lock:
             if self.done.is_set():
                 return
-            if mtype == "MISSION_ACK":
-                code = mission_result(msg.type)
-                if code == MissionResult.ACCEPTED:
-                    if self.highest == self.n - 1:
-                        self.opaque_id = opaque_id(msg)
-                        self.finish(code, "accepted")
-                    else:
-                        self.stale_acks += 1  # e.g. a late/duplicated ACK of an earlier operation
-                elif code == MissionResult.INVALID_SEQUENCE:
-                    self.nack = code  # the transfer stays open; the vehicle re-requests
-                else:
-                    self.finish(code, "refused")
+            if mtype != "MISSION_ACK":
+                self._request(int(msg.seq), mtype == "MISSION_REQUEST")
                 return
-            self._request(int(msg.seq), mtype == "MISSION_REQUEST")
+            self.heard = time.monotonic()
+            code = mission_result(msg.type)
+            if code == MissionResult.ACCEPTED:
+                if self.highest == self.n - 1:
+                    self.opaque_id = opaque_id(msg)
+                    self.finish(code, "accepted")
+                else:
+                    self.stale_acks += 1  # e.g. a late/duplicated ACK of an earlier operation
+            elif code == MissionResult.INVALID_SEQUENCE:
+                self.nack = code  # the transfer stays open; the vehicle re-requests
+            elif code in (MissionResult.ERROR, MissionResult.OPERATION_CANCELLED):
+                self._ended(code)
+            else:
+                self.finish(code, "refused")
+
+    def _ended(self, code: MissionResult) -> None:
+        """ERROR / OPERATION_CANCELLED: the vehicle's side of the transfer has ended (lock held)."""
+        if code == MissionResult.ERROR and self.highest == self.n - 1:
+            # ArduPilot's answer to an item it did not expect: after it stored the mission (its
+            # ACCEPTED lost) as well as when it refused the last item; only a download tells
+            self.ack_missing = True
+            self.finish(code, "MAV_MISSION_ERROR after the last item (a stray-item answer, or a refusal)")
+        elif self.highest < 0 and self.restarts_done == 0:
+            self.finish(code, "refused")                      # the answer to our MISSION_COUNT
+        elif self.highest < 0:
+            self.late_acks += 1                               # an answer to the abandoned attempt's items
+        elif self.restarts_done >= self.t.restarts:
+            self.finish(code, "refused")                      # no restart left
+        else:
+            # ArduPilot cancels an upload idle for 8 s (OPERATION_CANCELLED) and answers the next
+            # item with ERROR: start over with a fresh MISSION_COUNT
+            self.restart()
 
     def give_up(self) -> bool:
         return self.stray is not None
@@ -313,39 +253,50 @@ class Upload(Machine):
         hint = f" ({hint})" if hint else ""
         if self.highest < 0:
             msg = (f"no MISSION_REQUEST after MISSION_COUNT ({self.retries + 1} tries, "
-                   f"{self.timeout:g} s apart){hint}")
+                   f"{self.t.describe('count')}){hint}")
         elif self.highest == self.n - 1:
             self.ack_missing = True
-            msg = f"no MISSION_ACK after the last item ({self.retries} retries){hint}"
+            msg = f"no MISSION_ACK after the last item ({self.retries} retries, {self.t.describe('item')}){hint}"
         else:
-            msg = (f"upload stalled after item {self.highest} of {self.n}: no request for "
-                   f"{self.retries} retries {self.item_timeout:g} s apart{hint}")
+            msg = (f"upload stalled after item {self.highest} of {self.n}: no request after "
+                   f"{self.retries} re-sends ({self.t.describe('item')}){hint}")
+        msg += self.restarted("MISSION_COUNT") + self.silence()
         if self.nack is not None:
             msg += f"; the vehicle answered {self.nack.wire_name}"
         self.finish(MissionResult.TIMEOUT, msg)
 
 
 class Download(Machine):
-    types = _ITEMS | {"MISSION_COUNT", "MISSION_ACK"}
+    """MISSION_REQUEST_LIST -> MISSION_COUNT -> MISSION_REQUEST_INT per item -> MISSION_ACK."""
 
-    def __init__(self, link: Link, mission_type: int, timeout: float, item_timeout: float, retries: int):
-        super().__init__(link, retries, mission_type)
-        self.timeout, self.item_timeout = float(timeout), float(item_timeout)
+    types = _ITEMS | {"MISSION_COUNT", "MISSION_ACK"}
+    verb = "download"
+
+    def __init__(self, link: Link, mission_type: int, timing: Timing):
+        super().__init__(link, timing, mission_type)
         self.n: int | None = None
         self.items: list[MissionItem] = []
+        self.counted = False    # MISSION_COUNT seen in this attempt
+
+    def reset(self) -> None:
+        self.counted = False    # the items so far are kept unless the count changes
 
     def start(self) -> None:
         ln = self.link
         self.arm(ln.mav.mission_request_list_encode(ln.target_system, ln.target_component, self.mission_type),
-                 self.timeout)
+                 "count")
 
     def progress(self) -> tuple[int, int]:
         return len(self.items), self.n or 0
 
+    def where(self) -> str:
+        n = self.n if self.n is not None else "?"
+        return f"{len(self.items)} of {n} items{self.restarted('MISSION_REQUEST_LIST')}"
+
     def _request(self, seq: int) -> None:
         ln = self.link
         self.arm(ln.mav.mission_request_int_encode(ln.target_system, ln.target_component, seq, self.mission_type),
-                 self.item_timeout)
+                 "item")
 
     def _ack(self) -> None:
         ln = self.link
@@ -358,26 +309,32 @@ class Download(Machine):
         with self.lock:
             if self.done.is_set():
                 return
+            self.heard = time.monotonic()
             if mtype == "MISSION_COUNT":
-                if self.n is None:
-                    self.n = int(msg.count)
-                    self.opaque_id = opaque_id(msg)
-                    self.left = self.retries
-                    if self.n == 0:
-                        self._ack()
-                        self.finish(MissionResult.ACCEPTED, "empty")
-                    else:
-                        self._request(0)
+                if self.counted:
+                    return      # a duplicate (our REQUEST_LIST was re-sent)
+                self.counted = True
+                if self.n is not None and int(msg.count) != self.n:
+                    self.items = []     # the vehicle's list changed between attempts: start over
+                self.n = int(msg.count)
+                self.t.fit(self.n)
+                self.opaque_id = opaque_id(msg)
+                self.progressed()
+                if self.n == len(self.items):
+                    self._ack()
+                    self.finish(MissionResult.ACCEPTED, "empty" if not self.n else "complete")
+                else:
+                    self._request(len(self.items))
                 return
             if mtype == "MISSION_ACK":
                 code = mission_result(msg.type)
                 if code != MissionResult.ACCEPTED:
                     self.finish(code, "refused")
                 return
-            if self.n is None or int(msg.seq) != len(self.items):
+            if self.n is None or not self.counted or int(msg.seq) != len(self.items):
                 return  # duplicate or early item
             self.items.append(message_to_item(msg))
-            self.left = self.retries
+            self.progressed()
             if len(self.items) == self.n:
                 self._ack()
                 self.finish(MissionResult.ACCEPTED, "complete")
@@ -388,7 +345,9 @@ class Download(Machine):
         hint = self.link.silence_hint()
         hint = f" ({hint})" if hint else ""
         if self.n is None:
-            msg = f"no MISSION_COUNT after MISSION_REQUEST_LIST ({self.retries + 1} tries){hint}"
+            msg = (f"no MISSION_COUNT after MISSION_REQUEST_LIST ({self.retries + 1} tries, "
+                   f"{self.t.describe('count')}){hint}")
         else:
-            msg = f"download stalled at item {len(self.items)} of {self.n} ({self.retries} retries){hint}"
-        self.finish(MissionResult.TIMEOUT, msg)
+            msg = (f"download stalled at item {len(self.items)} of {self.n} ({self.retries} retries, "
+                   f"{self.t.describe('item')}){hint}")
+        self.finish(MissionResult.TIMEOUT, msg + self.restarted("MISSION_REQUEST_LIST") + self.silence())

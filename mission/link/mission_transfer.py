@@ -5,50 +5,89 @@ Implements the MAVLink mission microservice (https://mavlink.io/en/services/miss
 - upload: ``MISSION_COUNT`` -> the vehicle requests each item (``MISSION_REQUEST_INT``, or the
   legacy ``MISSION_REQUEST`` id 40 that ArduPilot and PX4 still send: both are answered with
   ``MISSION_ITEM_INT``) -> ``MISSION_ACK``. Requests are answered on the link's reader thread
-  the moment they arrive (no polling). Repeated or out-of-order requests are answered again. On a
-  timeout (``timeout`` after MISSION_COUNT, ``item_timeout`` after an item) the last message is
-  re-sent, up to ``retries`` times without progress. ``MAV_MISSION_INVALID_SEQUENCE`` keeps the
-  transfer open (ArduPilot does, and re-requests); every other refusal ends it with a
-  :class:`TransferError` naming the ``MAV_MISSION_RESULT``. If the final ACK is lost but every
-  item was delivered, a verifying upload reads the mission back and succeeds if it matches.
-- download: ``MISSION_REQUEST_LIST`` -> ``MISSION_COUNT`` -> ``MISSION_REQUEST_INT`` per item
-  (re-requested on loss) -> ``MISSION_ACK``.
-- verify: download after upload and :func:`compare_items`: on ArduPilot / PX4 against what the
-  autopilot stores (:mod:`mission.link.storage`: NAV_LAND's param4 kept as its sign, dropped params
-  read back 0, frames 6->3 / 3->6, ...), otherwise tolerant to float32/cm rounding, frame variants
-  (6<->3, 5<->0, 11<->10), NaN params read back as 0; ArduPilot's item 0 (home) is skipped.
+  the moment they arrive (no polling); repeated or out-of-order requests are answered again.
+- download: ``MISSION_REQUEST_LIST`` -> ``MISSION_COUNT`` -> ``MISSION_REQUEST_INT`` per item -> ``MISSION_ACK``.
+- verify: download after upload and :func:`compare_items` (:mod:`mission.link.mission_compare`):
+  on ArduPilot / PX4 against what the autopilot stores (:mod:`mission.link.storage`), otherwise
+  tolerant to float32/cm rounding and frame variants; ArduPilot's item 0 (home) is skipped.
+
+Timeouts and retries (one place for the rules; :mod:`mission.link.transfer_timing` computes them)
+--------------------------------------------------------------------------------------------
+Defaults are QGroundControl's (``PlanManager``: ``_ackTimeoutMilliseconds`` 1500,
+``_retryTimeoutMilliseconds`` 250, ``_maxRetryCount`` 5; MAVSDK's ``MavlinkMissionTransferClient``
+also retries 5 times, with one 0.5 s timeout). ArduCopter re-requests a missing item about once a
+second of *its* time and cancels an upload with no accepted item for 8 s (``MissionItemProtocol``:
+``wp_recv_timeout_ms`` 1000, ``upload_timeout_ms`` 8000); at 30 % frame loss both ways a station
+that gives up after ~1.25 s of silence, or MAVSDK's 0.5 s, fails half the time or more (field notes).
+
+1. Opening message (``MISSION_COUNT`` / ``MISSION_REQUEST_LIST``): re-sent every
+   ``max(timeout, rto)`` (1.5 s), up to ``retries`` (5) times.
+2. Items: every request is answered at once. After an item (upload) or a request (download) the
+   wait is ``max(item_timeout, rto)`` (0.25 s); one timeout is taken as one lost frame (same wait
+   again), each further consecutive one as a slow or cut link (the wait doubles: 0.25, 0.25, 0.5,
+   1, 1.5, 1.5 s, capped at ``max(timeout, 2 rto)``); each timeout re-sends the last message
+   (a spec vehicle then re-requests at once; ArduPilot answers a repeat with INVALID_SEQUENCE and
+   re-requests on its own timer). ``rto`` = twice the median of the last 16 round trips (sampled
+   on answers to messages sent once, as Karn's rule; the median, not RFC 6298's mean, because an
+   answer the vehicle itself had to re-send arrives late at the loss rate), so a slow link waits
+   longer, never shorter than the configured timeouts. Progress (a new request / item) resets
+   the backoff and the retries.
+3. Stall: ``retries`` re-sends without progress. If the vehicle was heard meanwhile (its messages
+   or a heartbeat) and ``restarts`` (2) are left, the whole transfer starts over with a fresh
+   ``MISSION_COUNT`` (ArduPilot and PX4 restart an upload on a new count from the same station)
+   or ``MISSION_REQUEST_LIST`` (a download keeps the items it has if the count is the same);
+   a silent vehicle (a cut link) ends the transfer at once.
+4. Whole-transfer deadline: ``deadline`` s (default :func:`~mission.link.transfer_timing.default_deadline`:
+   for each attempt its opening budget plus 8 item timeouts per item: 81 s for 9 items at the
+   defaults); then TIMEOUT, whatever is left.
+5. Upload answers: ``INVALID_SEQUENCE`` keeps the transfer open (ArduPilot sends it for an item it
+   already has, even in successful uploads; QGC ignores it too), named if the upload times out.
+   ``OPERATION_CANCELLED`` (ArduPilot's idle timeout) or ``ERROR`` mid-transfer: restart (rule 3;
+   with no restart left, a refusal). Either one in answer to the first ``MISSION_COUNT`` is a
+   refusal at once; before the first request of a restarted attempt, a late answer to the
+   abandoned one (ignored). ``ERROR`` after the last item went out is ArduPilot's answer to a
+   stray item: it comes when the vehicle stored the mission and its ACCEPTED was lost (flightlog
+   arducopter-5) as well as for a refused last item. Only a download tells, so one is made (with
+   ``verify`` or not): a matching mission is success, a different one starts the upload over
+   while restarts are left, else a refusal. No ACK at all after the last item: the same download
+   decides. Any other refusal ends the upload (named ``MAV_MISSION_*``).
+6. A failed upload: ArduPilot writes each item as it arrives (and truncates the list at
+   ``MISSION_COUNT``), so a failed upload leaves a partial mission or rally list there (field
+   notes: 2-8 of 9 items, the previous mission gone); generic autopilots are treated alike.
+   ``on_failure="clear"`` (default) then sends ``MISSION_COUNT`` 0 (taken even while the
+   vehicle's side of our upload is still open; ``MISSION_CLEAR_ALL`` is refused then, so it is only
+   the fallback); ``"restore"`` downloads the previous list before uploading and puts it back
+   (clearing if that fails); ``"keep"`` leaves it. The error message says which, in its one line.
+   Nothing is done where nothing was touched (a refused ``MISSION_COUNT``), where the autopilot
+   keeps its old list until an upload completes (PX4; ArduPilot's geofence), or when the vehicle
+   was not heard at the end (the message says the list may be partial).
 
 ``opaque_id`` (the plan id in newer MAVLink's MISSION_ACK / MISSION_COUNT extensions) is read from
 the raw payload: pymavlink 2.4.50's dialects predate the field; ``link.plan_ids`` keeps the last one.
-
-Re-sending the last item when the next request does not come is what lets a spec-following
-vehicle recover a lost request at once (it drops the out-of-sequence repeat and re-requests the
-item it expects); ArduPilot answers the repeat with INVALID_SEQUENCE and re-requests on its own
-timer. mavsdk 4.1's MissionRawServer, however, appends every MISSION_ITEM_INT it receives
-without checking ``seq``: on a lossy link (or with duplicated datagrams) its mission gets
-corrupted whoever the client is; ``verify`` catches that (VERIFY_FAILED).
+mavsdk 4.1's MissionRawServer appends every MISSION_ITEM_INT it receives without checking ``seq``:
+on a lossy link its mission gets corrupted whoever the client is; ``verify`` catches that.
 """
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass, replace
-from typing import Any, Callable, Sequence
+from typing import Any, Callable
 
 from planner.errors import LinkError, TransferError
 
-from mission.link.items import MissionItem, check_capacity, is_nav_command, mission_items
+from mission.link.items import MissionItem, check_capacity, mission_items
 from mission.link.connection import Link
+from mission.link.mission_compare import compare_items
 from mission.link.results import MissionResult, TransferResult, mission_result
-from mission.link.storage import ARDUPILOT, PX4, StorageError, keeps_position, stored_form
 from mission.link.mission_protocol import Download, ProgressBar, Upload, item_to_message, message_to_item, opaque_id
+from mission.link.transfer_timing import RESTARTS, Timing
+from mission.link.transfer_recovery import failure_message, recover
 
 __all__ = ["upload", "download", "clear", "set_current", "compare_items", "item_to_message",
-           "message_to_item", "CurrentResult", "ProgressBar"]
+           "message_to_item", "CurrentResult", "ProgressBar", "ON_FAILURE"]
 
-_FRAME_NORMAL = {3: 6, 0: 5, 10: 11}  # non-_INT frame -> _INT twin
-_ARDUPILOT = 3
+ON_FAILURE = ("clear", "restore", "keep")
 
 
 @dataclass(frozen=True)
@@ -74,7 +113,8 @@ def _what(mission_type: int) -> str:
 
 
 def download(link: Link, *, mission_type: int = 0, timeout: float = 1.5, item_timeout: float = 0.25,
-             retries: int = 5, progress: bool | Callable[[int, int], None] | None = None) -> list[MissionItem]:
+             retries: int = 5, restarts: int = RESTARTS, deadline: float | None = None,
+             progress: bool | Callable[[int, int], None] | None = None) -> list[MissionItem]:
     """Read the vehicle's mission (MAVLink mission protocol, download sequence).
 
     Parameters
@@ -82,10 +122,10 @@ def download(link: Link, *, mission_type: int = 0, timeout: float = 1.5, item_ti
     link : Link
     mission_type : int
         MAV_MISSION_TYPE (0 mission, 1 fence, 2 rally).
-    timeout, item_timeout : float
-        Seconds to wait for MISSION_COUNT / for each item before re-sending the request.
-    retries : int
-        Re-sends without progress before giving up.
+    timeout, item_timeout, retries, restarts, deadline
+        The timers of the module docstring ("Timeouts and retries"): seconds to wait for
+        MISSION_COUNT / for each item before re-sending (backed off), re-sends without progress
+        before a restart, restarts with a fresh MISSION_REQUEST_LIST, whole-transfer seconds.
     progress : None (tqdm bar on a tty after 1 s), bool, or callable(done, total)
 
     Returns
@@ -96,7 +136,7 @@ def download(link: Link, *, mission_type: int = 0, timeout: float = 1.5, item_ti
     Raises
     ------
     TransferError
-        Timeout after the retries, or the vehicle refused (``.result`` says which).
+        Timeout after the retries / restarts / deadline, or the vehicle refused (``.result``).
 
     References
     ----------
@@ -104,7 +144,7 @@ def download(link: Link, *, mission_type: int = 0, timeout: float = 1.5, item_ti
     (https://mavlink.io/en/services/mission.html#download_mission).
     """
     _check_link(link)
-    m = Download(link, mission_type, timeout, item_timeout, retries)
+    m = Download(link, mission_type, Timing.make(timeout, item_timeout, retries, restarts, deadline, 1))
     bar = ProgressBar(progress, "download")
     try:
         m.run(bar)
@@ -121,8 +161,9 @@ def download(link: Link, *, mission_type: int = 0, timeout: float = 1.5, item_ti
 
 
 def upload(link: Link, items: Any, *, mission_type: int = 0, timeout: float = 1.5, item_timeout: float = 0.25,
-           retries: int = 5, progress: bool | Callable[[int, int], None] | None = None, verify: bool = True,
-           capacity: int | None = None, ready_timeout: float = 30.0) -> TransferResult:
+           retries: int = 5, restarts: int = RESTARTS, deadline: float | None = None,
+           progress: bool | Callable[[int, int], None] | None = None, verify: bool = True,
+           capacity: int | None = None, ready_timeout: float = 30.0, on_failure: str = "clear") -> TransferResult:
     """Upload mission items (MAVLink mission protocol, upload sequence), then optionally verify.
 
     Parameters
@@ -132,19 +173,21 @@ def upload(link: Link, items: Any, *, mission_type: int = 0, timeout: float = 1.
         Renumbered to ``seq`` = position; ``mission_type`` is set on every item.
     mission_type : int
         MAV_MISSION_TYPE (0 mission, 1 fence, 2 rally).
-    timeout : float
-        Seconds to wait for the first request after MISSION_COUNT before re-sending it.
-    item_timeout : float
-        Seconds to wait for the next request (or the ACK) after an item before re-sending it.
-    retries : int
-        Re-sends without progress before giving up (per phase, reset on each new request).
+    timeout, item_timeout, retries, restarts, deadline
+        The timers of the module docstring ("Timeouts and retries"): seconds to wait for the
+        first request after MISSION_COUNT / for the next request (or the ACK) after an item
+        before re-sending it (backed off), re-sends without progress before a restart, restarts
+        with a fresh MISSION_COUNT, seconds for the whole upload (None: the default one).
     progress : None (tqdm bar on a tty when it takes over 1 s), bool, or callable(done, total)
     verify : bool
-        Download afterwards and compare (:func:`compare_items`).
+        Download afterwards and compare (:func:`compare_items`). An upload whose ACK never came
+        is checked by a download whatever ``verify`` says.
     capacity : int, optional
         Refuse before sending anything if there are more items (:func:`mission.link.items.check_capacity`).
     ready_timeout : float
         Wait this long for a booting vehicle (MAV_STATE_BOOT) to reach STANDBY first.
+    on_failure : {"clear", "restore", "keep"}
+        What to do with the partial list a failed upload leaves (rule 6 of the module docstring).
 
     Returns
     -------
@@ -154,15 +197,20 @@ def upload(link: Link, items: Any, *, mission_type: int = 0, timeout: float = 1.
     ------
     TransferError
         The vehicle refused (``.result`` = the MAV_MISSION_RESULT, named in the message), timeout,
-        protocol error, or the read-back differs (VERIFY_FAILED).
+        protocol error, or the read-back differs (VERIFY_FAILED); the message ends with what was
+        done about a partial list.
     LinkError
         The link is closed or the vehicle is still booting after ``ready_timeout``.
+    ValueError
+        An unknown ``on_failure``.
 
     References
     ----------
     MAVLink mission protocol, "Upload a Mission to the Vehicle", "Timeouts and Retries"
     (https://mavlink.io/en/services/mission.html#uploading_mission).
     """
+    if on_failure not in ON_FAILURE:
+        raise ValueError(f"on_failure must be one of {', '.join(ON_FAILURE)}, not {on_failure!r}")
     _check_link(link)
     items = mission_items(items)
     items = [replace(it, seq=i, mission_type=mission_type) if (it.seq != i or it.mission_type != mission_type)
@@ -170,51 +218,88 @@ def upload(link: Link, items: Any, *, mission_type: int = 0, timeout: float = 1.
     check_capacity(items, capacity)
     link.wait_ready(ready_timeout)
     t0 = time.perf_counter()
-    m = Upload(link, items, mission_type, timeout, item_timeout, retries)
+    n, what = len(items), _what(mission_type)
+    kw = dict(timeout=timeout, item_timeout=item_timeout, retries=retries)
+    previous: list[MissionItem] | str | None = None
+    if on_failure == "restore":
+        try:
+            previous = download(link, mission_type=mission_type, progress=False, **kw)
+        except TransferError as exc:
+            previous = f"the previous {what} could not be read first ({exc.result.wire_name})"
     bar = ProgressBar(progress, "upload")
     try:
-        m.run(bar)
+        m, got, diff, st = _passes(link, items, mission_type,
+                                   Timing.make(timeout, item_timeout, retries, restarts, deadline, n), bar, kw)
     finally:
         bar.close()
-    n = len(items)
-    what = _what(mission_type)
     assert m.result is not None
     accepted = m.result == MissionResult.ACCEPTED
-    if not accepted and not (m.ack_missing and verify):
-        if m.result == MissionResult.TIMEOUT:
-            raise TransferError(f"{what} upload timed out: {m.message}", result=m.result, mission_type=mission_type)
-        if m.result.value >= 100:  # local outcome: protocol error, link closed...
-            raise TransferError(f"{what} upload failed: {m.result.wire_name} ({m.message})", result=m.result,
-                                mission_type=mission_type)
-        extra = ""
-        if m.result == MissionResult.NO_SPACE and link.system_status == 1:
-            extra = "; the vehicle is still booting"
-        raise TransferError(f"vehicle refused the {what}: {m.result.wire_name} ({m.result.description}; "
-                            f"{what} has {n} items{extra})", result=m.result, mission_type=mission_type)
-    retries_used = m.total_retries
+    confirmed = got is not None and not diff
+    if not (accepted or confirmed):
+        touched = st["touched"] or m.result == MissionResult.TIMEOUT
+        raise TransferError(failure_message(m, what, n, link, diff)
+                            + recover(link, mission_type, previous, on_failure, touched, m.alive(), kw),
+                            result=m.result, mission_type=mission_type)
     if accepted:
         link.plan_ids[int(mission_type)] = m.opaque_id
-    message = f"{n} items accepted" if accepted else f"{n} items delivered, {m.message}"
-    verified = False
-    if verify:
+        message = f"{n} items accepted"
+    else:
+        why = "no ACCEPTED" if m.result == MissionResult.TIMEOUT else "MAV_MISSION_ERROR to a re-sent item"
+        message = f"{n} items delivered, {why}; the download matches"
+    verified = confirmed
+    if verify and not confirmed:
         try:
-            got = download(link, mission_type=mission_type, timeout=timeout, item_timeout=item_timeout,
-                           retries=retries, progress=False)
+            got = download(link, mission_type=mission_type, restarts=restarts, progress=False, **kw)
         except TransferError as exc:
-            raise TransferError(f"{what} upload {'accepted' if accepted else 'unconfirmed'} but verify failed: {exc}",
+            raise TransferError(f"{what} upload accepted but verify failed: {exc}",
                                 result=exc.result, mission_type=mission_type) from None
-        diffs = compare_items(items, got, autopilot=link.autopilot,
-                              skip_home=None if int(mission_type) == 0 else False)  # home: missions only
+        diffs = compare_items(items, got, autopilot=link.autopilot, skip_home=_skip_home(mission_type))
         if diffs:
             more = f" (+{len(diffs) - 1} more)" if len(diffs) > 1 else ""
             raise TransferError(f"{what} verify failed: {diffs[0]}{more}", result=MissionResult.VERIFY_FAILED,
                                 mission_type=mission_type)
         verified = True
-        message += ", verified by download" if accepted else "; the download matches"
+        message += ", verified by download"
     return TransferResult(ok=True, verified=verified, items=n, seconds=time.perf_counter() - t0,
-                          retries=retries_used, autopilot=link.autopilot, result=MissionResult.ACCEPTED,
+                          retries=st["retries"], autopilot=link.autopilot, result=MissionResult.ACCEPTED,
                           message=message, opaque_id=m.opaque_id, backend="pymavlink", mission_type=mission_type,
-                          repeats=m.repeats, legacy_requests=m.legacy)
+                          repeats=st["repeats"], legacy_requests=st["legacy"], restarts=st["restarts"])
+
+
+def _skip_home(mission_type: int) -> bool | None:
+    return None if int(mission_type) == 0 else False  # home: missions only
+
+
+def _passes(link: Link, items: list[MissionItem], mission_type: int, timing: Timing, bar: ProgressBar,
+            kw: dict) -> tuple[Upload, list[MissionItem] | None, str, dict]:
+    """Run the upload: one pass, or another when no ACCEPTED came and the download differs while
+    restarts are left (rule 5). Returns the last pass, the confirming download (None if none was
+    needed or it failed), what differs ('' = nothing) and counts over all passes."""
+    ends = time.monotonic() + timing.deadline
+    left = timing.restarts
+    st = {"retries": 0, "repeats": 0, "legacy": 0, "restarts": 0, "touched": False}
+    while True:
+        t = replace(timing, restarts=left, deadline=max(0.0, ends - time.monotonic()), misses=0)
+        m = Upload(link, items, mission_type, t)
+        m.run(bar)
+        for key, value in (("retries", m.total_retries), ("repeats", m.repeats), ("legacy", m.legacy),
+                           ("restarts", m.restarts_done)):
+            st[key] += value
+        st["touched"] = st["touched"] or m.ever_requested
+        if not m.ack_missing:
+            return m, None, "", st
+        try:  # every item went out and no ACCEPTED came: only a download tells
+            got: list[MissionItem] | None = download(link, mission_type=mission_type, restarts=left,
+                                                     progress=False, **kw)
+        except TransferError as exc:
+            return m, None, f"no download to tell ({exc})", st
+        diffs = compare_items(items, got, autopilot=link.autopilot, skip_home=_skip_home(mission_type))
+        if not diffs:
+            return m, got, "", st
+        if m.result != MissionResult.ERROR or left <= m.restarts_done or time.monotonic() >= ends:
+            return m, got, diffs[0], st
+        left -= m.restarts_done + 1     # the vehicle ended its side before it stored it all: again
+        st["restarts"] += 1
 
 
 def clear(link: Link, *, mission_type: int = 0, timeout: float = 1.5, retries: int = 5) -> TransferResult:
@@ -286,100 +371,3 @@ def set_current(link: Link, seq: int, *, timeout: float = 1.5, retries: int = 5)
                         f"MISSION_CURRENT; MAV_CMD_DO_SET_MISSION_CURRENT: {res.result.wire_name})",
                         result=MissionResult.TIMEOUT)
 
-
-# --------------------------------------------------------------------------------------------
-def _close(a: float, b: float, *, nan_as_zero: bool) -> bool:
-    if math.isnan(a):
-        return math.isnan(b) or (nan_as_zero and b == 0.0)
-    if math.isnan(b):
-        return False
-    return abs(a - b) <= 1e-6 * max(1.0, abs(a))  # float32 on the wire
-
-
-def _z_close(a: float, b: float, *, nan_as_zero: bool) -> bool:
-    if math.isnan(a):
-        return math.isnan(b) or (nan_as_zero and b == 0.0)
-    return abs(a - b) <= 0.01  # altitude stored in cm
-
-
-def _stored(item: MissionItem, autopilot: int) -> MissionItem | None:
-    """The autopilot's stored form of ``item`` (:mod:`mission.link.storage`), None where it has no model."""
-    if int(autopilot) not in (ARDUPILOT, PX4):
-        return None  # generic: the tolerant comparison
-    try:
-        return stored_form(item, autopilot)
-    except StorageError:
-        return None
-
-
-def _item_diffs(i: int, e: MissionItem, a: MissionItem, s: MissionItem | None, located: bool) -> list[str]:
-    """Differences of one item: read-back ``a`` against uploaded ``e`` or its stored form ``s``.
-
-    Without a stored form (generic autopilot, unmodelled command) the tolerances are the generic
-    ones (a NaN param read back as 0 on NAV items, a NaN z as 0); with one, a field must equal
-    what was uploaded or what the autopilot stores (float32 / cm rounding aside).
-    """
-    out: list[str] = []
-    nan0 = s is None and is_nav_command(e.command)
-
-    def ok(pe: float, pa: float, ps: float | None, close: Callable[..., bool], nan_as_zero: bool) -> bool:
-        return close(pe, pa, nan_as_zero=nan_as_zero) or (ps is not None and close(ps, pa, nan_as_zero=False))
-
-    if located and _FRAME_NORMAL.get(e.frame, e.frame) != _FRAME_NORMAL.get(a.frame, a.frame) \
-            and (s is None or s.frame != a.frame):
-        out.append(f"item {i}: frame {e.frame} uploaded, {a.frame} read back")
-    if e.autocontinue != a.autocontinue and (s is None or s.autocontinue != a.autocontinue):
-        out.append(f"item {i}: autocontinue {e.autocontinue} uploaded, {a.autocontinue} read back")
-    if e.mission_type != a.mission_type:
-        out.append(f"item {i}: mission_type {e.mission_type} uploaded, {a.mission_type} read back")
-    sp = s.params if s is not None else (None,) * 4
-    for k, (pe, pa, ps) in enumerate(zip(e.params, a.params, sp), start=1):
-        if not ok(pe, pa, ps, _close, nan0):
-            out.append(f"item {i}: param{k} {pe!r} uploaded, {pa!r} read back")
-    def near(r: MissionItem) -> bool:
-        return abs(r.x - a.x) <= 1 and abs(r.y - a.y) <= 1  # 1e-7 deg
-
-    if not (near(e) or (s is not None and near(s))):
-        out.append(f"item {i}: x/y {e.x}/{e.y} uploaded, {a.x}/{a.y} read back")
-    if not ok(e.z, a.z, s.z if s is not None else None, _z_close, s is None):
-        out.append(f"item {i}: z {e.z!r} uploaded, {a.z!r} read back")
-    return out
-
-
-def compare_items(expected: Sequence[MissionItem], actual: Sequence[MissionItem], *, autopilot: int = 0,
-                  skip_home: bool | None = None) -> list[str]:
-    """Differences between an uploaded and a read-back mission, one line each ([] = same).
-
-    ArduPilot (``autopilot`` = 3) and PX4 (12): each read-back field must equal the uploaded
-    one or the autopilot's stored form of it (:func:`mission.link.storage.stored_form`, from
-    AP_Mission.cpp ``mavlink_int_to_mission_cmd`` / ``mission_cmd_to_mavlink_int`` and PX4
-    mavlink_mission.cpp ``parse_mavlink_mission_item`` / ``format_mavlink_mission_item``), within
-    float32 rounding, 0.01 m of altitude (cm) and 1e-7 deg: e.g. ArduPilot's NAV_LAND param4 NaN
-    read back as +-1, dropped params read back 0, integers truncated, frames without ``_INT``;
-    PX4's yaw wrapped to 0..360. The frame is compared where the position is stored. A
-    position, altitude, command, DO value or stored param that differs is reported.
-
-    Generic autopilot (0) and commands the model does not cover: float32 rounding of params,
-    altitude stored in cm (|dz| <= 0.01 m), lat/lon +-1e-7 deg, frame written without/with
-    ``_INT`` (6<->3, 5<->0, 11<->10), the frame of non-positional (DO/condition) items, a NaN
-    param read back as 0 on NAV items (on DO items NaN means "unchanged" and 0 would not).
-
-    Always: the ``current`` flag is not compared (PX4 reports it unreliably) and, on ArduPilot
-    (``autopilot`` = 3, or ``skip_home``), item 0 (home: replaced by the vehicle) is skipped.
-    """
-    if skip_home is None:
-        skip_home = int(autopilot) == _ARDUPILOT
-    diffs: list[str] = []
-    if len(expected) != len(actual):
-        diffs.append(f"item count: uploaded {len(expected)}, read back {len(actual)}")
-        return diffs
-    for i, (e, a) in enumerate(zip(expected, actual)):
-        if skip_home and i == 0:
-            continue
-        if e.command != a.command:
-            diffs.append(f"item {i}: command {e.command} uploaded, {a.command} read back")
-            continue
-        s = _stored(e, autopilot)
-        located = is_nav_command(e.command) if s is None else keeps_position(e, autopilot)
-        diffs.extend(_item_diffs(i, e, a, s, located))
-    return diffs

@@ -155,6 +155,7 @@ class TransferResult:
     backend : "pymavlink" or "mavsdk"
     repeats : requests answered more than once (lost/duplicated packets)
     legacy_requests : requests that came as legacy MISSION_REQUEST (id 40)
+    restarts : transfers started over with a fresh MISSION_COUNT after a stall (lossy links)
     """
 
     ok: bool
@@ -170,6 +171,7 @@ class TransferResult:
     mission_type: int = 0
     repeats: int = 0
     legacy_requests: int = 0
+    restarts: int = 0
 
 
 @dataclass(frozen=True)

@@ -13,18 +13,28 @@ ask for every message the scheduler reads, at the rate it needs, and check that 
 - then the messages must *arrive*: a required one that does not within ``arrival_timeout`` s is a
   one-line :class:`~planner.errors.LinkError` naming it (not a later "disarmed before the end").
 
-What we restore (documented choice): every interval we changed is set back to the autopilot's
-default (interval 0) when the sortie ends, by :meth:`StreamReport.restore`; ArduPilot's rates are
-per link and volatile (lost at reboot), PX4's are per MAVLink instance, so a GCS sharing PX4's
-UDP port gets its default rates back. We never ask for MISSION_ITEM_REACHED: ArduPilot sends it
+What we restore: what was there before. Another ground station may share the channel (MAVProxy
+as a router, QGroundControl beside it: the autopilot keeps its rates per channel, ArduPilot per
+serial port, PX4 per MAVLink instance, and a router is one channel), so before changing anything
+:func:`read_intervals` asks ``MAV_CMD_GET_MESSAGE_INTERVAL`` (510, param1 = id) for every
+message in one burst and collects the ``MESSAGE_INTERVAL`` (244) answers (ArduPilot and PX4 send
+it from the command handler, then the COMMAND_ACK; either order is taken), re-sending the
+unanswered ones like the SETs. :meth:`StreamReport.restore` sets each interval we changed back to
+what was read: ``interval_us`` > 0 (ArduPilot reports a message of a ``REQUEST_DATA_STREAM`` group
+at its group's rate) or -1 (disabled; ArduPilot's answer for a message it does not stream); the
+default (interval 0) only where the answer was 0 ("not available": PX4 for a stream it has not
+configured, ArduPilot for a message it does not know) or nothing could be read (no answer, or
+the command refused), each such message named in :attr:`StreamReport.notes`. Rates are volatile
+(ArduPilot loses them at reboot). We never ask for MISSION_ITEM_REACHED: ArduPilot sends it
 when an item is reached, and an interval for it makes ArduCopter stream ``seq = 65535`` at that
 rate (seen in ``flightlogs/arducopter-3-streams-requested.tlog``).
 
 References
 ----------
 MAVLink message-interval protocol (mavlink.io/en/services/message_interval.html); ArduPilot
-``GCS_MAVLINK::handle_command_set_message_interval`` and the stream groups of
-``ArduCopter/GCS_Mavlink.cpp``.
+``GCS_MAVLINK::handle_command_set_message_interval`` / ``handle_command_get_message_interval``
+(``libraries/GCS_MAVLink/GCS_Common.cpp``) and the stream groups of ``ArduCopter/GCS_Mavlink.cpp``;
+PX4 ``MavlinkReceiver::get_message_interval`` (``src/modules/mavlink/mavlink_receiver.cpp``).
 """
 
 from __future__ import annotations
@@ -37,10 +47,10 @@ from planner.errors import LinkError
 
 from mission.link.stream_groups import ARDUPILOT_GROUPS, EXTENDED_STATUS, RC_CHANNELS, message_groups
 
-__all__ = ["StreamSpec", "StreamState", "StreamReport", "request_streams", "flight_streams",
-           "output_report_ids", "DATA_STREAM_OF", "MSG_NAMES"]
+__all__ = ["StreamSpec", "StreamState", "StreamReport", "request_streams", "read_intervals",
+           "flight_streams", "output_report_ids", "DATA_STREAM_OF", "MSG_NAMES"]
 
-CMD_SET_MESSAGE_INTERVAL = 511
+CMD_GET_MESSAGE_INTERVAL, CMD_SET_MESSAGE_INTERVAL = 510, 511
 MSG_NAMES = {1: "SYS_STATUS", 24: "GPS_RAW_INT", 30: "ATTITUDE", 33: "GLOBAL_POSITION_INT",
              36: "SERVO_OUTPUT_RAW", 74: "VFR_HUD",
              42: "MISSION_CURRENT", 124: "GPS2_RAW", 193: "EKF_STATUS_REPORT", 230: "ESTIMATOR_STATUS",
@@ -99,12 +109,16 @@ class StreamState:
 
 @dataclass
 class StreamReport:
-    """What :func:`request_streams` did; ``changed``: the ids whose interval we set."""
+    """What :func:`request_streams` did; ``changed``: the ids whose interval we set;
+    ``before``: id -> the ``interval_us`` read before (absent: not read), ``unread``: id -> why
+    it could not be read (:func:`read_intervals`)."""
 
     streams: tuple = ()
     changed: tuple = ()
     specs: tuple = ()
     restored: bool = field(default=False)
+    before: dict = field(default_factory=dict)
+    unread: dict = field(default_factory=dict)
 
     @property
     def missing(self) -> tuple:
@@ -114,17 +128,37 @@ class StreamReport:
     def arrived(self, msg_id: int) -> bool:
         return any(s.msg_id == msg_id and s.arrived for s in self.streams)
 
+    def restore_interval(self, msg_id: int) -> int:
+        """The interval :meth:`restore` sets ``msg_id`` back to: the one read (> 0, or -1 for
+        disabled), else 0 (the autopilot's default: read as 0 "not available", or not read)."""
+        us = self.before.get(msg_id)
+        return int(us) if us is not None and (us > 0 or us == -1) else 0
+
+    @property
+    def notes(self) -> tuple:
+        """One line per changed interval that goes back to the default (interval 0) rather than
+        to a value read before: why (read as 0, or not read and why)."""
+        out = []
+        for msg_id in self.changed:
+            if self.restore_interval(msg_id) != 0:
+                continue
+            name = f"{MSG_NAMES.get(msg_id, 'message')} ({msg_id})"
+            why = ("read as 0 (not available)" if self.before.get(msg_id) == 0
+                   else f"its interval could not be read ({self.unread.get(msg_id, 'no answer')})")
+            out.append(f"{name}: {why}; set back to the autopilot's default (interval 0) at the end")
+        return tuple(out)
+
     def restore(self, link: Any) -> None:
-        """Set every interval we changed back to the autopilot's default (interval 0); one
-        send each, no ACK wait (end of sortie, also on Ctrl-C); never raises."""
+        """Set every interval we changed back to what was read before (:meth:`restore_interval`);
+        one send each, no ACK wait (end of sortie, also on Ctrl-C); never raises."""
         if self.restored or link is None:
             return
         self.restored = True
         for msg_id in self.changed:
             try:
                 link.send(link.mav.command_long_encode(link.target_system, link.target_component,
-                                                       CMD_SET_MESSAGE_INTERVAL, 0, msg_id, 0,
-                                                       0, 0, 0, 0, 0))
+                                                       CMD_SET_MESSAGE_INTERVAL, 0, msg_id,
+                                                       self.restore_interval(msg_id), 0, 0, 0, 0, 0))
             except Exception:  # noqa: BLE001 - best effort at the end of a sortie
                 return
 
@@ -166,6 +200,59 @@ def _set_interval(link: Any, msg_id: int, interval_us: float, timeout: float,
     return "TIMEOUT"
 
 
+def read_intervals(link: Any, msg_ids: Iterable[int], *, timeout: float = 0.5,
+                   retries: int = 2) -> tuple[dict[int, int], dict[int, str]]:
+    """``MAV_CMD_GET_MESSAGE_INTERVAL`` for every id in one burst, the ``MESSAGE_INTERVAL``
+    answers collected (module docstring).
+
+    A round ends when every id is answered, after ``timeout`` s, or shortly after as many
+    COMMAND_ACKs as requests arrived; the unanswered ids are asked again (``confirmation`` + 1)
+    up to ``retries`` times, unless every ACK of the round refused the command.
+
+    Returns
+    -------
+    (read, unread) : id -> ``interval_us`` as answered; id -> why not (for the notes)
+    """
+    ids = list(dict.fromkeys(int(i) for i in msg_ids))
+    wanted = set(ids)
+    read: dict[int, int] = {}
+    refusals: list[str] = []
+
+    def answer(msg: Any) -> None:   # reader thread
+        mid = int(msg.message_id)
+        if mid in wanted and mid not in read:
+            read[mid] = int(msg.interval_us)
+
+    want_ack = lambda a: int(a.command) == CMD_GET_MESSAGE_INTERVAL  # noqa: E731
+    with link.subscribe({"MESSAGE_INTERVAL"}, callback=answer), \
+            link.subscribe({"COMMAND_ACK"}, want_ack) as acks:
+        for confirmation in range(retries + 1):
+            pending = [i for i in ids if i not in read]
+            if not pending:
+                break
+            for msg_id in pending:
+                link.send(link.mav.command_long_encode(link.target_system, link.target_component,
+                                                       CMD_GET_MESSAGE_INTERVAL, confirmation,
+                                                       msg_id, 0, 0, 0, 0, 0, 0))
+            n_acks, refusals = 0, []
+            deadline = time.monotonic() + timeout
+            while any(i not in read for i in pending):
+                ack = acks.get(max(0.0, min(0.01, deadline - time.monotonic())))
+                if ack is not None:
+                    n_acks += 1
+                    if int(ack.result) != 0:
+                        refusals.append(_REFUSED.get(int(ack.result), f"RESULT_{ack.result}"))
+                    if n_acks == len(pending):   # all answered: an interval sent after its ACK
+                        deadline = min(deadline, time.monotonic() + min(0.05, timeout))
+                elif time.monotonic() >= deadline:
+                    break
+            if n_acks >= len(pending) and len(refusals) == n_acks and \
+                    not {"TEMPORARILY_REJECTED"} & set(refusals):
+                break                            # the vehicle does not serve the command
+    why = f"GET_MESSAGE_INTERVAL {refusals[0]}" if refusals else "no MESSAGE_INTERVAL answer"
+    return dict(read), {i: why for i in ids if i not in read}
+
+
 def _data_streams(link: Any, groups: Iterable[int], rate_hz: float) -> None:
     for g in sorted(set(groups)):
         link.send(link.mav.request_data_stream_encode(link.target_system, link.target_component,
@@ -176,10 +263,14 @@ def request_streams(link: Any, specs: Iterable[StreamSpec], *, ack_timeout: floa
                     retries: int = 2, arrival_timeout: float = 3.0) -> StreamReport:
     """Ask the vehicle for ``specs`` and check that they arrive (module docstring).
 
+    The intervals are read first (:func:`read_intervals`, with ``ack_timeout`` and
+    ``retries``), so that :meth:`StreamReport.restore` puts back what was there.
+
     Returns
     -------
     StreamReport
-        One :class:`StreamState` per spec; ``changed`` lists the intervals we set.
+        One :class:`StreamState` per spec; ``changed`` lists the intervals we set, ``before``
+        what they were.
 
     Raises
     ------
@@ -188,6 +279,8 @@ def request_streams(link: Any, specs: Iterable[StreamSpec], *, ack_timeout: floa
         (one line naming it, how it was asked for and what the vehicle answered).
     """
     specs = list(specs)
+    before, unread = read_intervals(link, [s.msg_id for s in specs], timeout=ack_timeout,
+                                    retries=retries)
     names = {MSG_NAMES.get(s.msg_id, "") for s in specs} - {""}
     first: dict[int, float] = {}
     t0 = time.monotonic()
@@ -216,7 +309,8 @@ def request_streams(link: Any, specs: Iterable[StreamSpec], *, ack_timeout: floa
                                first.get(s.msg_id, float("nan")) - t0 if s.msg_id in first
                                else float("nan"))
                    for s in specs)
-    report = StreamReport(states, tuple(changed), tuple(specs))
+    report = StreamReport(states, tuple(changed), tuple(specs), before=before,
+                          unread={m: w for m, w in unread.items() if m in changed})
     missing = [st for st, s in zip(states, specs) if s.required and not st.arrived]
     if missing:
         report.restore(link)

@@ -16,9 +16,18 @@ ArduCopter mode number or PX4 main mode, param3 = PX4 sub mode), NAV_TAKEOFF (22
 NAV_LAND (21) and NAV_RETURN_TO_LAUNCH (20) as mode switches, MISSION_START (300),
 DO_SET_MISSION_CURRENT (224), DO_CHANGE_SPEED (178), DO_SET_RELAY (181), DO_SET_SERVO (183),
 DO_SET_ACTUATOR (187), GET_HOME_POSITION (410: ACCEPTED, then HOME_POSITION, and on ArduPilot
-GPS_GLOBAL_ORIGIN; FAILED before home is set), SET_MESSAGE_INTERVAL (511), REQUEST_MESSAGE
-(512), REQUEST_AUTOPILOT_CAPABILITIES (520). PX4 answers DO_SET_RELAY / DO_SET_SERVO
-UNSUPPORTED (field notes).
+GPS_GLOBAL_ORIGIN; FAILED before home is set), SET_MESSAGE_INTERVAL (511), GET_MESSAGE_INTERVAL
+(510: MESSAGE_INTERVAL, then ACCEPTED, as ArduPilot's ``handle_command_get_message_interval`` and
+PX4's ``get_message_interval`` send them; ArduPilot: -1 for a message not streaming, whole ms,
+MESSAGE_INTERVAL 0 and FAILED for one it cannot send; PX4: 0 for both, ACCEPTED),
+REQUEST_MESSAGE (512), REQUEST_AUTOPILOT_CAPABILITIES (520). PX4 answers DO_SET_RELAY /
+DO_SET_SERVO UNSUPPORTED (field notes).
+
+PREFLIGHT_REBOOT_SHUTDOWN (246, ArduPilot only; PX4 here: UNSUPPORTED) as ArduPilot's
+``GCS_MAVLINK::handle_preflight_reboot``: FAILED while armed ("refuse reboot when armed"),
+UNSUPPORTED unless param1 = 1 (3, reboot into the bootloader, is not simulated), else ACCEPTED
+and then the vehicle reboots (:meth:`mission.vehicle.sim.Vehicle.reboot`: quiet, parameters
+kept, volatile state reset, a TCP client dropped).
 
 References
 ----------
@@ -40,9 +49,10 @@ if TYPE_CHECKING:
     from mission.vehicle.sim import Vehicle
 
 CMD_ARM_DISARM, CMD_DO_SET_MODE, CMD_MISSION_START = 400, 176, 300
-CMD_DO_SET_MISSION_CURRENT, CMD_SET_MESSAGE_INTERVAL = 224, 511
+CMD_DO_SET_MISSION_CURRENT, CMD_SET_MESSAGE_INTERVAL, CMD_GET_MESSAGE_INTERVAL = 224, 511, 510
 CMD_REQUEST_MESSAGE, CMD_REQUEST_AUTOPILOT_CAPABILITIES = 512, 520
 CMD_GET_HOME_POSITION = 410
+CMD_PREFLIGHT_REBOOT_SHUTDOWN = 246
 MSG_SET_MODE = 11
 FORCE_MAGIC = 21196
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
@@ -175,6 +185,22 @@ class CommandServer:
         ok = self.v.set_message_interval(p[0], p[1])
         return (MAV_RESULT_ACCEPTED if ok else MAV_RESULT_FAILED), None, None
 
+    def _get_message_interval(self, p: list[float]):
+        """MESSAGE_INTERVAL now (before the ACK, as both autopilots send it)."""
+        msg_id = _int(p[0], -1)
+        us = self.v.get_message_interval(p[0])
+        result = MAV_RESULT_ACCEPTED
+        if self.p.name == "ardupilot":
+            if us is None:
+                us, result = 0, MAV_RESULT_FAILED          # "not available"
+            elif us > 0:                                   # interval_ms * 1000, 1 ms .. 60 s
+                us = min(max(us // 1000, 1), 60000) * 1000
+        elif us is None or us < 0:
+            us = 0                                         # PX4: no such stream configured
+        if 0 <= msg_id <= 0xFFFF:
+            self.v.mav.message_interval_send(msg_id, int(us))
+        return result, None, None
+
     def _home_position(self, p: list[float]):
         if not self.ap.prearm.home_set:
             return MAV_RESULT_FAILED, None, None  # ArduPilot: no home yet
@@ -189,6 +215,18 @@ class CommandServer:
     def _capabilities(self, p: list[float]):
         return MAV_RESULT_ACCEPTED, None, lambda: self.v.send_message_by_id(148)
 
+    # ------------------------------------------------------------------ reboot
+    def _reboot(self, p: list[float]):
+        """ArduPilot: FAILED while armed, UNSUPPORTED but for param1 = 1, else ACCEPTED, and the
+        vehicle reboots once the ACK is out (module docstring)."""
+        if self.p.name != "ardupilot":
+            return MAV_RESULT_UNSUPPORTED, None, None
+        if self.ap.armed:
+            return MAV_RESULT_FAILED, None, None        # "refuse reboot when armed"
+        if p[0] != 1.0:
+            return MAV_RESULT_UNSUPPORTED, None, None
+        return MAV_RESULT_ACCEPTED, None, self.v.reboot
+
     _HANDLERS = {
         CMD_ARM_DISARM: _arm, CMD_DO_SET_MODE: _do_set_mode, NAV_TAKEOFF: _takeoff,
         NAV_LAND: lambda self, p: self._land_or_rtl(p, True),
@@ -196,6 +234,7 @@ class CommandServer:
         CMD_MISSION_START: _mission_start, CMD_DO_SET_MISSION_CURRENT: _set_mission_current,
         DO_CHANGE_SPEED: _change_speed, DO_SET_RELAY: _relay, DO_SET_SERVO: _servo,
         DO_SET_ACTUATOR: _actuator, CMD_SET_MESSAGE_INTERVAL: _message_interval,
+        CMD_GET_MESSAGE_INTERVAL: _get_message_interval,
         CMD_GET_HOME_POSITION: _home_position, CMD_REQUEST_MESSAGE: _request_message,
-        CMD_REQUEST_AUTOPILOT_CAPABILITIES: _capabilities,
+        CMD_REQUEST_AUTOPILOT_CAPABILITIES: _capabilities, CMD_PREFLIGHT_REBOOT_SHUTDOWN: _reboot,
     }

@@ -4,9 +4,16 @@ Off by default (``Vehicle(gnss=None)``: the vehicle flies on truth and a GPS gli
 what it reports, :mod:`mission.vehicle.params`). With ``Vehicle(gnss=GnssOptions(...))`` (or a
 dict of its fields) the vehicle simulates what ArduPilot SITL does with a glitched receiver:
 
-- **receivers**: receiver 1 always, receiver 2 when ``SIM_GPS2_ENABLE`` and ``GPS2_TYPE`` are
-  non-zero (SITL needs a reboot for them; here they take effect at once, documented
-  difference). Each gives a fix every ``1 / rate_hz`` simulated s (``SIM_GPS1_HZ`` = 5) with
+- **receivers**: receiver 1 always, receiver 2 when it was *found at boot* and is still on: as
+  ArduPilot SITL, ``SIM_GPS2_ENABLE`` and ``GPS2_TYPE`` set live take effect only after a
+  reboot (field notes; the vehicle reboots on ``MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN``,
+  :mod:`mission.vehicle.sim`), so the receiver is found when both are non-zero at boot
+  (:meth:`Gnss.boot`). Until then there is no GPS2_RAW and arming is refused as ArduPilot
+  refuses it, for as long as one retries (:func:`second_receiver_refusal`: ``AP_Arming``'s
+  ``Arm: GPS 2 still configuring this GPS``, then ``AP_GPS``'s ``GPS 2: was not found``).
+  Switching it *off* is live: ``GPS2_TYPE`` 0 (``AP_GPS::update_instance`` gives an instance of
+  type 0 NO_GPS at once) or ``SIM_GPS2_ENABLE`` 0 (SITL's simulated receiver stops sending).
+  Each gives a fix every ``1 / rate_hz`` simulated s (``SIM_GPS1_HZ`` = 5) with
   seeded white noise of ``noise`` m (1 sigma per horizontal axis, 1.5x vertically). SITL's own
   receivers are noiseless unless told; 0.3 m gives the 2-sigma horizontal scatter of ~0.75 m
   of a good single-frequency receiver. ``SIM_GPS1_GLTCH_X/Y/Z`` (deg, deg, m; or the pre-4.5
@@ -42,11 +49,22 @@ from typing import Any, Callable
 
 import numpy as np
 
-__all__ = ["GnssOptions", "Gnss", "GNSS_PARAMS", "gnss_options", "make_gnss"]
+__all__ = ["GnssOptions", "Gnss", "GNSS_PARAMS", "gnss_options", "make_gnss",
+           "second_receiver_refusal", "GPS2_NOT_FOUND"]
 
 #: ArduPilot parameters of the second receiver and the source selection (4.7 defaults)
 GNSS_PARAMS = {"SIM_GPS2_ENABLE": 0.0, "GPS2_TYPE": 0.0, "GPS_PRIMARY": 0.0, "GPS_AUTO_SWITCH": 1.0}
 _M_PER_DEG = math.pi / 180.0 * 6378137.0
+#: ArduPilot's refusal while GPS2_TYPE is set and no receiver 2 was found: ``AP_Arming::gps_checks``
+#: (``check_failed``, "Arm: " while arming) and ``AP_GPS::broadcast_first_configuration_failure_reason``
+GPS2_NOT_FOUND = ("Arm: GPS 2 still configuring this GPS", "GPS 2: was not found")
+
+
+def second_receiver_refusal(param: Callable[[str], float], found: bool) -> tuple[str, ...]:
+    """The pre-arm refusal of a configured second receiver (``GPS2_TYPE`` non-zero) that was not
+    ``found`` at boot (:data:`GPS2_NOT_FOUND`); empty otherwise. No waiting cures it: a reboot
+    (with the receiver there) or ``GPS2_TYPE`` 0 does."""
+    return GPS2_NOT_FOUND if param("GPS2_TYPE") and not found else ()
 
 
 @dataclass(frozen=True)
@@ -121,11 +139,23 @@ class Gnss:
         self.rejected_since: float | None = None
         self.selected = 1
         self.resets = 0
+        self.found = False                   # receiver 2 found at the last boot
+        self.boot()
 
     # ------------------------------------------------------------------ configuration
+    def boot(self) -> None:
+        """A (re)boot: receiver 2 is found if ``SIM_GPS2_ENABLE`` and ``GPS2_TYPE`` are non-zero
+        now; the estimator restarts on the vehicle's true position (the caller moves the
+        controller's reference there: ``truth(ref)`` before, the new reference after)."""
+        self.found = bool(self._param("SIM_GPS2_ENABLE")) and bool(self._param("GPS2_TYPE"))
+        self.e, self.c = np.zeros(3), np.zeros(3)
+        self.ratio, self.rejected_since = 0.0, None
+        self.selected = self.source()
+
     def second_enabled(self) -> bool:
-        """Receiver 2 exists (SIM_GPS2_ENABLE and GPS2_TYPE non-zero)."""
-        return bool(self._param("SIM_GPS2_ENABLE")) and bool(self._param("GPS2_TYPE"))
+        """Receiver 2 exists: found at boot and still on (SIM_GPS2_ENABLE and GPS2_TYPE
+        non-zero; switching either off is live)."""
+        return self.found and bool(self._param("SIM_GPS2_ENABLE")) and bool(self._param("GPS2_TYPE"))
 
     def source(self) -> int:
         """The receiver the estimate uses: 1, 2, or 3 (blend of both)."""

@@ -28,12 +28,24 @@ Quirks imitated (field notes, "Flight stacks"):
   in frame 0 / AMSL). PX4: item 0 is a normal item.
 - During boot a ``MISSION_COUNT`` gets ``MAV_MISSION_NO_SPACE``, as does one above the
   capacity; the old mission stays.
-- An item with a wrong seq gets ``MAV_MISSION_INVALID_SEQUENCE`` and the transfer stays open;
-  the request is re-sent after ``request_resend`` s without an item; an idle upload is
-  cancelled after ``upload_timeout`` s (``MAV_MISSION_OPERATION_CANCELLED``); a new
-  ``MISSION_COUNT`` from the same peer restarts the upload; another peer gets
-  ``MAV_MISSION_DENIED`` while an upload is open. An unsupported command (e.g. DO_SET_RELAY
-  on PX4) or frame aborts the upload with ``MAV_MISSION_UNSUPPORTED`` / ``_UNSUPPORTED_FRAME``.
+- An item with a wrong seq gets ``MAV_MISSION_INVALID_SEQUENCE`` and the transfer stays open
+  (an item the vehicle already has, too: ArduCopter sends it in successful uploads at 30 %
+  frame loss); the request is re-sent after ``request_resend`` s without an item; an idle upload
+  is cancelled after ``upload_timeout`` s (``MAV_MISSION_OPERATION_CANCELLED``; ArduPilot counts
+  from the last *accepted* item, PX4 from the last item); a new ``MISSION_COUNT`` from the same
+  peer restarts the upload; another peer gets ``MAV_MISSION_DENIED`` while an upload is open.
+  An unsupported command (e.g. DO_SET_RELAY on PX4) or frame aborts the upload with
+  ``MAV_MISSION_UNSUPPORTED`` / ``_UNSUPPORTED_FRAME``. Both timers run on *vehicle* time (wall
+  time x speedup), as ArduCopter's 1 s and 8 s do (``MissionItemProtocol::update``) under SITL.
+- ArduPilot (``MissionItemProtocol`` / ``_Waypoints``): an item while no upload of its type is
+  open (a re-sent item after the vehicle stored the mission and its ACCEPTED was lost, or after
+  the idle cancel) gets ``MAV_MISSION_ERROR`` (flightlog ``arducopter-5``); PX4 repeats its
+  ACCEPTED for a repeat of the last item. While an upload is open a download of that type
+  (REQUEST_LIST, REQUEST(_INT)) is ``MAV_MISSION_DENIED`` and MISSION_CLEAR_ALL ``MAV_MISSION_ERROR``.
+  The mission is written as it arrives: ``MISSION_COUNT`` truncates it to the count and each
+  accepted item replaces (or appends) its slot, so a failed upload leaves a partial mission (field
+  notes: 2-8 of 9 items, the previous mission gone). PX4, and ArduPilot's fence and rally here,
+  keep the old list until an upload completes.
 - ArduPilot follows every accepted upload with the STATUSTEXT ``Flight plan received`` and
   announces MIS_TOTAL (PARAM_VALUE, index 65535) each time a stored item raises it, as
   recorded (``arducopter-2-verify-relaxed-no-streams.tlog``); PX4 says nothing
@@ -105,6 +117,22 @@ class MissionServer:
         self._last_done: tuple[Peer, int, float] | None = None
 
     # ---------------------------------------------------------------- helpers
+    @property
+    def _ardupilot(self) -> bool:
+        return self.p.name == "ardupilot"
+
+    def _vt(self, now: float) -> float:
+        """Vehicle time of wall time ``now`` (the protocol timers run on the vehicle's clock)."""
+        return now * float(getattr(self.v, "speedup", 1.0))
+
+    def _receiving(self, mission_type: int) -> bool:
+        """ArduPilot: an upload of this type is open (its downloads and clears are refused)."""
+        return self._ardupilot and self._up is not None and self._up.mission_type == mission_type
+
+    def _write_through(self, up: _Upload) -> bool:
+        """ArduPilot writes mission items to storage as they arrive (not while flying one here)."""
+        return self._ardupilot and up.mission_type == 0 and not self.ap.mission_running()
+
     def _ack(self, peer: Peer, result: int, mission_type: int = 0) -> None:
         self.v.mav.mission_ack_send(peer[0], peer[1], result, mission_type)
 
@@ -189,7 +217,8 @@ class MissionServer:
 
     # ---------------------------------------------------------------- dispatch
     def handle(self, m, peer: Peer, now: float) -> None:
-        """Handle one mission-protocol message from ``peer`` = (sysid, compid)."""
+        """Handle one mission-protocol message from ``peer`` = (sysid, compid) at wall time ``now``."""
+        now = self._vt(now)
         t = m.get_type()
         mt = int(getattr(m, "mission_type", 0))
         if t == "MISSION_ACK":
@@ -202,7 +231,7 @@ class MissionServer:
                 self._int_peers.add(peer)
                 self._request(up, now)
                 return
-            self._up = None  # the GCS cancelled its upload; the old mission stays
+            self._up = None  # the GCS cancelled its upload (ArduPilot keeps what it wrote)
             return
         if t == "MISSION_SET_CURRENT":
             if not self.ap.set_current(int(m.seq)):
@@ -210,6 +239,9 @@ class MissionServer:
             self.v.send_mission_current()
             return
         if t == "MISSION_CLEAR_ALL":
+            if self._receiving(mt) or (mt == 255 and self._ardupilot and self._up is not None):
+                self._ack(peer, MAV_MISSION_ERROR, mt)        # ArduPilot: not while receiving
+                return
             if mt in (1, 2, 255):
                 for kind in ((1, 2) if mt == 255 else (mt,)):
                     self.v.geo.clear(kind)
@@ -230,6 +262,8 @@ class MissionServer:
             self._on_count(m, peer, now)
         elif t in ("MISSION_ITEM_INT", "MISSION_ITEM"):
             self._on_item(m, t == "MISSION_ITEM_INT", peer, now)
+        elif self._receiving(mt):
+            self._ack(peer, MAV_MISSION_DENIED, mt)           # ArduPilot: no download during an upload
         elif t == "MISSION_REQUEST_LIST":
             self.v.mav.mission_count_send(peer[0], peer[1], self.download_count(mt), mt)
         elif t in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
@@ -256,24 +290,32 @@ class MissionServer:
             self.ap.replace_mission([])
             return
         self._up = _Upload(peer, count, now, now, mis_total=max(1, len(self.ap.items)), mission_type=mt)
+        if self._write_through(self._up):
+            del self.ap.items[count:]     # AP_Mission::truncate: the new mission's length
         self._request(self._up, now)
 
     def _on_item(self, m, is_int: bool, peer: Peer, now: float) -> None:
         self._int_mode(peer, is_int)
         up, mt = self._up, int(getattr(m, "mission_type", 0))
         if up is not None and up.peer == peer and up.mission_type != mt:
-            return  # ArduPilot: it goes to the other type's protocol, which is not receiving
+            if self._ardupilot:   # it goes to the other type's protocol, which is not receiving
+                self._ack(peer, MAV_MISSION_ERROR, mt)
+            return
         if up is None or up.peer != peer:
             if up is not None:
                 self._ack(peer, MAV_MISSION_DENIED, mt)
+            elif self._ardupilot:
+                self._ack(peer, MAV_MISSION_ERROR, mt)   # a stray item (GCS_MAVLINK::handle_mission_item)
             elif (self._last_done is not None and self._last_done[0] == peer
                   and int(m.seq) == self._last_done[1] - 1 and now - self._last_done[2] < 10.0):
-                self._ack(peer, MAV_MISSION_ACCEPTED, mt)  # our final ACK was lost: repeat it
+                self._ack(peer, MAV_MISSION_ACCEPTED, mt)  # PX4: our final ACK was lost, repeat it
             return
-        up.last_rx = now
+        if not self._ardupilot:
+            up.last_rx = now          # PX4: any item keeps the transfer alive
         if int(m.seq) != up.expected:
             self._ack(peer, MAV_MISSION_INVALID_SEQUENCE, mt)
             return
+        up.last_rx = now              # ArduPilot: timelast_receive_ms, set by an accepted item
         item = self._received(m, is_int)
         error = self._validate(item, is_int)
         if error is not None:
@@ -283,6 +325,12 @@ class MissionServer:
                                            f"rejected, result {error}")
             return
         up.received.append(self._stored(item, is_int))
+        if self._write_through(up):   # replace_item / append_item
+            items = self.ap.items
+            if item.seq < len(items):
+                items[item.seq] = up.received[-1]
+            else:
+                items.append(up.received[-1])
         if mt:
             if up.expected < up.count:
                 self._request(up, now)
@@ -339,7 +387,8 @@ class MissionServer:
                                      it.x * scale, it.y * scale, it.z, mt)
 
     def tick(self, now: float) -> None:
-        """Re-request a missing item, or cancel an idle upload."""
+        """Re-request a missing item, or cancel an idle upload (wall time ``now``)."""
+        now = self._vt(now)
         up = self._up
         if up is None:
             return

@@ -25,12 +25,21 @@ the refusal text is PX4's commander one, ``Arming denied: Resolve system health 
 
 The ``seconds`` option (:class:`mission.vehicle.sim.Vehicle` ``prearm_seconds``, simulated seconds;
 default the personality's real value, 41.6 / 5.0) scales the whole timeline, so a test can
-shorten it and keep the sequence.
+shorten it and keep the sequence. ``boot_at`` (simulated s) starts the timeline at a later
+boot: after ``MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN`` the vehicle makes a new :class:`PreArm` and
+the pre-arm wait starts again (:mod:`mission.vehicle.sim`).
+
+``checks``: more pre-arm checks, each a callable returning its refusal texts (empty: passes),
+asked at every arming attempt after the boot and by :meth:`PreArm.ready` (SYS_STATUS's
+pre-arm bit), e.g. ArduPilot's second receiver configured but not found at boot
+(:func:`mission.vehicle.gnss.second_receiver_refusal`: ``Arm: GPS 2 still configuring this
+GPS``, ``GPS 2: was not found``), which no waiting cures.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable, Iterable
 
 from mission.vehicle.personality import SEV_CRITICAL, SEV_INFO, Personality
 
@@ -69,17 +78,24 @@ class PreArm:
         Simulated seconds until arming is possible (default ``personality.prearm_seconds``).
     home_alt : float
         Home altitude AMSL (m), for ArduPilot's "Field Elevation Set" text.
+    boot_at : float
+        Simulated time of the boot the timeline starts at (0: the first; later after a reboot).
+    checks : iterable of callables ``() -> tuple[str, ...]``
+        More pre-arm checks (module docstring).
     """
 
     def __init__(self, personality: Personality, seconds: float | None = None,
-                 home_alt: float = 0.0):
+                 home_alt: float = 0.0, *, boot_at: float = 0.0,
+                 checks: Iterable[Callable[[], tuple[str, ...]]] = ()):
         real = float(personality.prearm_seconds)
         self.seconds = real if seconds is None else max(0.0, float(seconds))
+        self.boot_at = b = float(boot_at)
+        self.checks = list(checks)
         scale = self.seconds / real if real > 0 else 0.0
         ardupilot = personality.name == "ardupilot"
         phases = ARDUPILOT_PHASES if ardupilot else PX4_PHASES
-        self.phases = tuple((until * scale, texts) for until, texts in phases)
-        self.home_at = (ARDUPILOT_HOME_AT if ardupilot else real) * scale
+        self.phases = tuple((b + until * scale, texts) for until, texts in phases)
+        self.home_at = b + (ARDUPILOT_HOME_AT if ardupilot else real) * scale
         self.home_set = False
         self._events = list(self._timeline(ardupilot, scale, home_alt))
         self._next = 0
@@ -93,23 +109,34 @@ class PreArm:
         yield PrearmEvent(self.home_at, "text", SEV_INFO, "EKF3 IMU1 origin set")
         t = PREARM_REPEAT * scale
         while 0 < t < self.seconds:
-            yield PrearmEvent(t, "text", SEV_CRITICAL, "PreArm: Need Position Estimate")
+            yield PrearmEvent(self.boot_at + t, "text", SEV_CRITICAL, "PreArm: Need Position Estimate")
             t += PREARM_REPEAT * scale
         for imu in (0, 1):
-            yield PrearmEvent(self.seconds, "text", SEV_INFO, f"EKF3 IMU{imu} is using GPS")
+            yield PrearmEvent(self.boot_at + self.seconds, "text", SEV_INFO,
+                              f"EKF3 IMU{imu} is using GPS")
+
+    def _timeline_ready(self, sim_time: float) -> bool:
+        return sim_time >= self.boot_at + self.seconds
+
+    def _failed_checks(self) -> tuple[str, ...]:
+        return tuple(text for check in self.checks for text in check())
 
     def ready(self, sim_time: float) -> bool:
-        """Whether the checks pass at ``sim_time`` (simulated seconds since boot)."""
-        return sim_time >= self.seconds
+        """Whether the checks pass at ``sim_time`` (simulated seconds; the timeline counts from
+        :attr:`boot_at`), the extra ``checks`` included."""
+        return self._timeline_ready(sim_time) and not self._failed_checks()
 
     def refusal(self, sim_time: float) -> tuple[str, ...]:
-        """The STATUSTEXTs of an arming attempt refused at ``sim_time`` (empty when ready)."""
-        if self.ready(sim_time):
-            return ()
-        for until, texts in self.phases:
-            if sim_time < until:
-                return texts
-        return self.phases[-1][1]
+        """The STATUSTEXTs of an arming attempt refused at ``sim_time`` (empty when ready): the
+        timeline's phase, then every failing extra check (ArduPilot reports each failing check)."""
+        texts: tuple[str, ...] = ()
+        if not self._timeline_ready(sim_time):
+            texts = self.phases[-1][1]
+            for until, phase in self.phases:
+                if sim_time < until:
+                    texts = phase
+                    break
+        return texts + self._failed_checks()
 
     def first_refusal(self) -> tuple[str, ...]:
         """The texts of the earliest phase (an attempt while the vehicle still boots)."""

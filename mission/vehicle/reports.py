@@ -1,7 +1,7 @@
 """What the simulated autopilot reports, as MAVLink (a mixin of :class:`mission.vehicle.sim.Vehicle`):
 the :class:`mission.vehicle.autopilot.Sink` methods (STATUSTEXT, NAMED_VALUE_INT,
 MISSION_ITEM_REACHED, MISSION_CURRENT, home) and the message requests the command server
-serves (SET_MESSAGE_INTERVAL, REQUEST_MESSAGE, GET_HOME_POSITION).
+serves (SET_MESSAGE_INTERVAL, GET_MESSAGE_INTERVAL, REQUEST_MESSAGE, GET_HOME_POSITION).
 """
 
 from __future__ import annotations
@@ -76,6 +76,11 @@ class VehicleReports:
     def set_message_interval(self, msg_id: float, interval_us: float) -> bool:
         """``MAV_CMD_SET_MESSAGE_INTERVAL`` (wall-clock interval; NaN: refused)."""
         return self._telemetry.set_interval(msg_id, interval_us)
+
+    def get_message_interval(self, msg_id: float) -> int | None:
+        """``MAV_CMD_GET_MESSAGE_INTERVAL``: µs of vehicle time, -1 not streaming, None unknown
+        (:meth:`mission.vehicle.streams.StreamScheduler.get_interval`)."""
+        return self._telemetry.streams.get_interval(msg_id)
 
     def can_send_message(self, msg_id: int) -> bool:
         """Whether ``MAV_CMD_REQUEST_MESSAGE`` can be served for ``msg_id``."""

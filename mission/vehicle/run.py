@@ -87,6 +87,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     parser.add_argument("--streams", action=argparse.BooleanOptionalAction, default=None,
                         help="send telemetry unasked (default: PX4 yes, ArduPilot no, as the "
                         "real ones: a GCS asks with SET_MESSAGE_INTERVAL)")
+    parser.add_argument("--reboot-seconds", type=float, default=None, help="wall seconds the "
+                        "vehicle is quiet after MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN (ArduPilot; "
+                        "default 3 s of simulated time, at least 0.25 s)")
     parser.add_argument("--cruise-speed", type=float, default=10.0, help="m/s (sim time)")
     parser.add_argument("--climb-speed", type=float, default=3.0, help="m/s (sim time)")
     parser.add_argument("--log", default=None, metavar="FILE", help="write actuator/event logs (JSON)")
@@ -107,7 +110,8 @@ def run_from_args(args: argparse.Namespace) -> int:
                 autopilot=args.autopilot, home=home, capacity=args.capacity,
                 boot_seconds=args.boot_seconds, prearm_seconds=args.prearm_seconds,
                 streams_by_default=getattr(args, "streams", None),
-                cruise_speed=args.cruise_speed, climb_speed=args.climb_speed)
+                cruise_speed=args.cruise_speed, climb_speed=args.climb_speed,
+                reboot_seconds=getattr(args, "reboot_seconds", None))
     return 0
 
 

@@ -45,6 +45,21 @@ Signing: with ``signing_key`` (32 bytes) everything sent is signed and every uns
 wrongly signed message is ignored (pymavlink ``setup_signing`` with an
 ``allow_unsigned_callback`` that returns False).
 
+Reboot (ArduPilot, ``MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN`` param1 = 1, :meth:`Vehicle.reboot`):
+after the ACCEPTED ACK the vehicle goes quiet for ``reboot_seconds`` wall s (default 3 s of
+simulated time, as ArduPilot SITL's ~3 s at x1, but at least 0.25 s wall so a ground station
+sees the gap), ignoring everything it receives; ``tcpin`` drops its client and closes its
+listening socket 0.2 s of simulated time after the ACK (ArduPilot's ``delay(200)`` before the
+reboot; the real SITL process restarts and its TCP port closes) and listens again on the same
+port when it is back; ``udpin`` keeps its socket and the peers it has heard from (as a UDP
+output, or MAVProxy in front of a SITL, comes back to the same addresses). Parameters persist
+(they are stored), the mission, fence and rally points too; the volatile state starts again:
+stream rates back to the defaults, mode, current item, outputs, commanded speed, an unfinished
+upload, MAV_STATE_BOOT for ``boot_seconds`` then STANDBY, the pre-arm timeline from the new boot
+(:mod:`mission.vehicle.prearm`), GNSS receivers detected again (:meth:`mission.vehicle.gnss.Gnss.boot`).
+The simulated clock (``time_boot_ms``) runs on through a reboot (a real one starts at 0 again);
+home stays where it was and is reported again when the new timeline sets it.
+
 Threading: one thread owns the socket and the simulation (``start()``/``stop()`` or a
 context manager; ``run()`` uses the calling thread, Ctrl-C ends it cleanly); the public
 read accessors take a lock and return copies.
@@ -57,8 +72,10 @@ import os
 os.environ["MAVLINK20"] = "1"  # before pymavlink.mavutil is imported: MAVLink 2 dialect
 
 import math
+import socket
 import sys
 import threading
+import time
 from typing import Any
 
 from pymavlink import mavutil
@@ -67,12 +84,13 @@ from mission.vehicle.access import VehicleAccessors
 from mission.vehicle.address import DEFAULT_LISTEN, parse_listen
 from mission.vehicle.autopilot import Autopilot, AttackHook
 from mission.vehicle.commands import CommandServer
-from mission.vehicle.gnss import make_gnss
+from mission.vehicle.gnss import make_gnss, second_receiver_refusal
 from mission.vehicle.fence import FenceGuard, GeoStore
 from mission.vehicle.kinematics import SpeedLimits
 from mission.vehicle.mission_server import MissionServer
 from mission.vehicle.params import ParamServer, float32
 from mission.vehicle.port import VehiclePort
+from mission.vehicle.prearm import PreArm
 from mission.vehicle.reports import VehicleReports
 from mission.vehicle.telemetry import MISSION_CURRENT, Telemetry
 from mission.vehicle.personality import (
@@ -150,6 +168,9 @@ class Vehicle(VehiclePort, VehicleReports, VehicleAccessors):
     params : dict, optional
         Parameter values at boot, as a SITL defaults file sets them (e.g. ``{"FENCE_RADIUS":
         1000}``); an unknown name is a VehicleError.
+    reboot_seconds : float, optional
+        Wall seconds the vehicle is quiet after an accepted reboot (module docstring; default
+        ``max(0.25, 3 / speedup)``).
 
     Raises
     ------
@@ -168,7 +189,7 @@ class Vehicle(VehiclePort, VehicleReports, VehicleAccessors):
                  system_id: int = 1, component_id: int = 1, position_rate: float = 10.0,
                  legacy_glitch_names: bool = False, gnss: Any = None,
                  booked_detection: bool = True, defend_speed_factor: float = 1.0,
-                 params: dict | None = None):
+                 params: dict | None = None, reboot_seconds: float | None = None):
         if autopilot not in PERSONALITIES:
             raise VehicleError(f"autopilot must be one of {', '.join(PERSONALITIES)}, not {autopilot!r}")
         if not 0 < speedup <= MAX_SPEEDUP:
@@ -188,6 +209,8 @@ class Vehicle(VehiclePort, VehicleReports, VehicleAccessors):
             raise VehicleError(f"capacity must be >= 1, got {capacity}")
         if prearm_seconds is not None and not (math.isfinite(prearm_seconds) and prearm_seconds >= 0):
             raise VehicleError(f"prearm_seconds must be >= 0 (simulated seconds), got {prearm_seconds}")
+        if reboot_seconds is not None and not (math.isfinite(reboot_seconds) and reboot_seconds >= 0):
+            raise VehicleError(f"reboot_seconds must be >= 0 (wall seconds), got {reboot_seconds}")
         self.speedup = float(speedup)
         self.system_id, self.component_id = int(system_id), int(component_id)
         self.signing_key = bytes(signing_key) if signing_key is not None else None
@@ -209,8 +232,18 @@ class Vehicle(VehiclePort, VehicleReports, VehicleAccessors):
             self.gnss = make_gnss(gnss, self.param_server, self.autopilot.home[0])
         except (TypeError, ValueError) as exc:
             raise VehicleError(f"gnss: {exc}") from None
-        self._telemetry = Telemetry(self, speedup=self.speedup, position_rate=position_rate,
+        self._telemetry_args = dict(speedup=self.speedup, position_rate=position_rate,
                                     streams_by_default=streams_by_default)
+        self._telemetry = Telemetry(self, **self._telemetry_args)
+        self.autopilot.prearm.checks.append(self._gnss_prearm)
+        # reboot (module docstring): what a boot starts with, and the quiet period's state
+        self.reboot_seconds = (max(0.25, 3.0 / self.speedup) if reboot_seconds is None
+                               else float(reboot_seconds))
+        self._boot = (float(boot_seconds), prearm_seconds, float(cruise_speed), float(climb_speed))
+        self.reboots = 0
+        self._down_until: float | None = None
+        self._close_at = 0.0
+        self._quiet_sock: socket.socket | None = None
         self.capacity = self._mission.capacity
         self.geo = GeoStore(self)                     # fence and rally points (mission types 1, 2)
         self.fence = self.autopilot.fence = FenceGuard(self, self.geo)
@@ -226,6 +259,8 @@ class Vehicle(VehiclePort, VehicleReports, VehicleAccessors):
         self._ready_sent = False
 
     def _update(self, now: float) -> float:
+        if self._down_until is not None and self._still_down(now):
+            return now + 0.005
         ap = self.autopilot
         ap.wall_elapsed = now - self._t0
         dt = ap.wall_elapsed * self.speedup - ap.sim_time
@@ -245,6 +280,85 @@ class Vehicle(VehiclePort, VehicleReports, VehicleAccessors):
                 self.send_mission_current()
         return self._telemetry.tick(now)
 
+    # ------------------------------------------------------------------ reboot
+    def _gnss_prearm(self) -> tuple[str, ...]:
+        """ArduPilot's pre-arm check of a second receiver set up but not found at boot."""
+        if self.personality.name != "ardupilot":
+            return ()
+        found = self.gnss is not None and self.gnss.found
+        return second_receiver_refusal(lambda n: self.param_server.values.get(n, 0.0), found)
+
+    def _dispatch(self, m: Any, now: float) -> None:
+        if self._down_until is None:       # rebooting: nobody listens
+            super()._dispatch(m, now)
+
+    def reboot(self) -> None:
+        """``MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN`` accepted (its ACK is out): quiet for
+        :attr:`reboot_seconds`, then a new boot (module docstring). Vehicle thread, lock held."""
+        now = time.monotonic()
+        ap, quiet = self.autopilot, self.reboot_seconds
+        self.reboots += 1
+        self._down_until = now + quiet
+        self._close_at = now + min(quiet, max(0.02, 0.2 / self.speedup))
+        ap.event("REBOOT", None, f"MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN: quiet {quiet:g} s")
+        boot_len, prearm, cruise, climb = self._boot
+        p = self.personality
+        ap.mode = p.mode(p.initial_mode)
+        ap.kin.stop()
+        ap.current, ap.started, ap.complete, ap._jumps = 0, False, False, {}
+        ap.last_reached, ap.detected = 65535, False
+        out = ap.outputs
+        out.relays = {i: 0.0 for i in out.relays}
+        out.servos.clear()
+        out.actuators.clear()
+        ap.change_speed(1.0, cruise)
+        ap.change_speed(2.0, climb)
+        if self.gnss is not None:      # the EKF starts again where the vehicle really is
+            e, n, _ = self.gnss.truth(ap.kin.position)
+            ap.kin.position = (float(e), float(n), float(ap.kin.position[2]))
+            self.gnss.boot()
+        ap.boot_seconds = (self._down_until - self._t0) + boot_len   # MAV_STATE_BOOT after it
+        ap.prearm = PreArm(p, prearm, home_alt=ap.home[2], checks=[self._gnss_prearm],
+                           boot_at=ap.sim_time + quiet * self.speedup)
+        old = self._mission
+        self._mission = MissionServer(self, capacity=old.capacity, upload_timeout=old.upload_timeout,
+                                      request_resend=old.request_resend)
+        self._telemetry = Telemetry(self, **self._telemetry_args)
+        self.fence = ap.fence = FenceGuard(self, self.geo)
+        self._mc_dirty = self._ready_sent = False
+
+    def _still_down(self, now: float) -> bool:
+        """Rebooting at wall time ``now``: drop a TCP client when ArduPilot's delay is over, listen
+        again when the quiet period is; False once the vehicle is back."""
+        conn = self._conn
+        if self.kind == "tcpin" and self._quiet_sock is None and now >= self._close_at:
+            if conn.port is not None:
+                try:                                # what the client sent: read (no RST on close)
+                    while conn.port.recv(65536):
+                        pass
+                except OSError:
+                    pass
+                conn.port.close()
+                conn.port = None
+            conn.listen.close()
+            self._quiet_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # never readable
+            conn.fd = self._quiet_sock.fileno()
+        if now < self._down_until:
+            return True
+        if self._quiet_sock is not None:
+            try:
+                conn.listen = _listener(self.host, self.port)
+            except OSError as exc:              # the port taken meanwhile: try again soon
+                self._down_until = now + 0.1
+                self.errors.append(f"reboot: cannot listen on {self.address} again: {exc}")
+                return True
+            conn.fd = conn.listen.fileno()
+            self._quiet_sock.close()
+            self._quiet_sock = None
+        self._down_until = None
+        self.autopilot.event("BOOT", None, "rebooted")
+        return False
+
     def _error(self, text: str) -> None:
         self.errors.append(text)
         self.autopilot.event("ERROR", None, text)
@@ -252,6 +366,21 @@ class Vehicle(VehiclePort, VehicleReports, VehicleAccessors):
             self.statustext(SEV_ERROR, text)
         except Exception:
             pass
+
+
+def _listener(host: str, port: int) -> socket.socket:
+    """A listening TCP socket as pymavlink's ``mavtcpin`` opens one."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        sock.bind((host, port))
+        sock.listen(1)
+        sock.setblocking(False)
+        sock.setsockopt(socket.SOL_TCP, socket.TCP_NODELAY, 1)
+    except OSError:
+        sock.close()
+        raise
+    return sock
 
 
 def __getattr__(name: str) -> Any:  # PEP 562: the CLI glue lives in mission.vehicle.run

@@ -25,6 +25,19 @@ a wall second), which this vehicle imitates for *requested* intervals only (divi
 speed-up, at most 50 Hz wall), so a sortie sees as many positions per leg at any speed-up, and
 for ArduPilot's TIMESYNC (every 10 s simulated: 2 wall s at speedup 5 in
 ``arducopter-2-verify-relaxed-no-streams.tlog``), which is about the clock, not the link.
+
+One channel, shared (documented choice): the vehicle has one MAVLink channel and one
+:class:`StreamScheduler`. Every ground station on its ``udpin`` port (pymavlink's ``mavudp``
+sends each packet to every peer it has heard from) sees the same streams, and an interval any
+of them sets is the interval for all, as when several ground stations reach one ArduPilot serial
+port or one PX4 MAVLink instance through a router (MAVProxy with QGroundControl beside it): the
+autopilot keeps its rates per channel, and a router is one channel. ``tcpin`` serves one client
+at a time, and the rates stay on the channel when a client reconnects (ArduPilot keeps them until
+a reboot). ``MAV_CMD_GET_MESSAGE_INTERVAL`` (510) reads that shared table
+(:meth:`StreamScheduler.get_interval`: the interval in µs of *vehicle* time, the units
+SET_MESSAGE_INTERVAL takes, so a value read and set back gives the same rate); the command
+server answers it as the autopilot does (MESSAGE_INTERVAL, then COMMAND_ACK; ArduPilot ``-1``
+for a message it does not stream, PX4 ``0``).
 """
 
 from __future__ import annotations
@@ -90,6 +103,7 @@ class StreamScheduler:
         self.intervals = dict(self.defaults)
         self.data_streams = data_streams   # REQUEST_DATA_STREAM understood (ArduPilot)
         self._due: dict[int, float] = {}
+        self._asked: dict[int, float] = {}   # µs of vehicle time a GCS set (absent: default / off)
 
     def enabled(self, msg_id: int) -> bool:
         """Whether ``msg_id`` is being sent periodically."""
@@ -103,14 +117,29 @@ class StreamScheduler:
         msg_id = int(msg_id)
         if msg_id not in self.senders:
             return False
+        self._asked.pop(msg_id, None)
         if interval_us < 0:
             self.intervals[msg_id] = None
         elif interval_us == 0:
             self.intervals[msg_id] = self.defaults[msg_id]
         else:
             self.intervals[msg_id] = self._wall(interval_us / 1e6)
+            self._asked[msg_id] = float(interval_us)
         self._due.pop(msg_id, None)
         return True
+
+    def get_interval(self, msg_id: float) -> int | None:
+        """``MAV_CMD_GET_MESSAGE_INTERVAL``: µs of vehicle time between two ``msg_id`` (what a
+        GCS set, by id or by group; a default as the vehicle's clock counts it), -1 when it is
+        not sent periodically, None for a message this vehicle cannot send (or a NaN id)."""
+        if not math.isfinite(msg_id) or int(msg_id) not in self.senders:
+            return None
+        msg_id = int(msg_id)
+        if self.intervals.get(msg_id) is None:
+            return -1
+        if msg_id in self._asked:
+            return int(round(self._asked[msg_id]))
+        return int(round(self.intervals[msg_id] * self.speedup * 1e6))  # a wall-clock default
 
     def _wall(self, interval: float) -> float:
         """A requested interval is simulated time, as on SITL (whose scheduler runs at the
@@ -132,6 +161,9 @@ class StreamScheduler:
         for msg_id in (m for g in groups for m in g):
             self.intervals[msg_id] = interval
             self._due.pop(msg_id, None)
+            self._asked.pop(msg_id, None)
+            if interval is not None:
+                self._asked[msg_id] = 1e6 / rate_hz   # ArduPilot reports the group's rate
         return True
 
     def tick(self, now: float) -> float:

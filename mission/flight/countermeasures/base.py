@@ -33,6 +33,12 @@ both happen on a vehicle:
 physics, :mod:`mission.vehicle.gnss`); ``physical_attack`` the attack it is meant for, made
 physical by default (``gps-glitch``); ``prepare(link)`` checks and configures the vehicle
 before the upload (a refusal leaves it as it was).
+
+``configure(link, reboot=True)`` runs first, before the sortie asks for any stream: parameters
+the autopilot reads only at boot (ArduPilot's second GNSS receiver). It returns the one line
+saying why the autopilot must now reboot (the sortie reboots it, :func:`mission.link.reboot.reboot`,
+and goes on with the link that comes back, asking for its streams after the reboot), or None;
+with ``reboot`` False (``--no-reboot``) it refuses in one line before changing anything.
 """
 
 from __future__ import annotations
@@ -95,6 +101,11 @@ class Countermeasure:
     def vehicle_options(self, seed: int | None) -> dict:
         """Options the embedded vehicle needs for this countermeasure."""
         return {}
+
+    def configure(self, link: Any, *, reboot: bool = True) -> str | None:
+        """Boot-time parameters, before any stream is asked for; why a reboot is needed now (one
+        line) or None (module docstring)."""
+        return None
 
     def prepare(self, link: Any) -> list[tuple[str, str]]:
         """Check / configure the vehicle before the upload; ``(event kind, text)`` to report."""

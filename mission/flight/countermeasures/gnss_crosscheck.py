@@ -32,12 +32,26 @@ example switches receivers; EKF3 resets its position to the new receiver. When t
 starts (a new edge-game) the original source is selected again. PX4 has no run-time receiver
 selection: the detection is reported, the mitigation is recorded as unavailable.
 
+The second receiver (ArduPilot, :meth:`GnssCrosscheck.configure`, before any stream is asked
+for): ArduPilot finds its GNSS receivers at boot (SITL: ``SIM_GPS2_ENABLE`` / ``GPS2_TYPE`` set
+live and no reboot, and arming is refused for as long as one retries, "GPS 2: was not found";
+field notes). So when ``SIM_GPS2_ENABLE`` or ``GPS2_TYPE`` is 0 (set to 1 here), or both are set
+but no GPS2_RAW answers a ``MAV_CMD_REQUEST_MESSAGE`` (set live, never rebooted), the autopilot
+must reboot: the sortie says so in one line (``REBOOT``), reboots it
+(:func:`mission.link.reboot.reboot`: ACK, quiet, back, ready; a TCP link reconnected) and asks
+for every stream on the link that comes back (rates are volatile); only when it needs one: a
+vehicle with the receiver at boot is not rebooted. With ``--no-reboot`` (``reboot=False``) it
+refuses in one line before anything on the vehicle is changed. Without GPS2_RAW after the reboot
+the sortie stops before the upload with a one-line error saying so.
+
 Parameters changed for the sortie (``SIM_GPS2_ENABLE`` / ``GPS2_TYPE`` set to 1 when 0, the
 two selection parameters) and the stream rates asked for (GPS_RAW_INT, GPS2_RAW,
 EKF_STATUS_REPORT / ESTIMATOR_STATUS, and SIMSTATE, SITL's true position, for the record) are
-put back by :meth:`restore` at the end, also on errors and Ctrl-C. On ArduPilot SITL a second
-receiver needs a reboot after ``SIM_GPS2_ENABLE`` / ``GPS2_TYPE``: without GPS2_RAW the sortie
-stops before the upload with a one-line error saying so.
+put back by :meth:`restore` at the end, also on errors and Ctrl-C. The receiver needs no second
+reboot to go: ``GPS2_TYPE`` 0 switches the instance off at once (``AP_GPS::update_instance``: an
+instance of type 0 is NO_GPS) and ``SIM_GPS2_ENABLE`` 0 stops SITL's simulated receiver; both
+are stored, so the next boot is as before the sortie (an operator's choice: leave no changed
+configuration behind, and do not reboot a vehicle that just landed).
 
 References
 ----------
@@ -100,27 +114,83 @@ class GnssCrosscheck(Countermeasure):
         self.truth_streams: Any = None
         self._stage: Any = None
         self._ardupilot = True
+        self._configured = False
+        self.rebooted = False            # configure() asked for a reboot
 
     def vehicle_options(self, seed: int | None) -> dict:
         """The embedded vehicle with two receivers and no booked detection."""
         return {"gnss": {"seed": int(seed or 0)}, "booked_detection": False}
 
     # ------------------------------------------------------------------ set-up
-    def prepare(self, link: Any) -> list[tuple[str, str]]:
-        """Second receiver on (ArduPilot), the GNSS / EKF / truth streams asked for and checked."""
+    def configure(self, link: Any, *, reboot: bool = True) -> str | None:
+        """ArduPilot: the second receiver on. Returns why the autopilot must reboot for it (one
+        line; the caller reboots), None when it needs none (PX4, or the receiver found at boot).
+
+        Raises
+        ------
+        MissionError
+            A reboot is needed and ``reboot`` is False (``--no-reboot``): nothing was changed.
+        LinkError
+            A parameter could not be set (what was set is put back by :meth:`restore`).
+        """
         from mission.link.param import read_param
-        from mission.link.streams import StreamSpec, request_streams
         from planner.errors import CommandError
 
+        self._configured = True
         self._ardupilot = int(getattr(link, "autopilot", _ARDUPILOT)) == _ARDUPILOT
-        if self._ardupilot:
-            for name in ("SIM_GPS2_ENABLE", "GPS2_TYPE"):
+        if not self._ardupilot:
+            return None
+        values: dict[str, float] = {}
+        for name in ("SIM_GPS2_ENABLE", "GPS2_TYPE"):
+            try:
+                values[name] = read_param(link, name, timeout=0.5, retries=1).value
+            except CommandError:
+                continue                # a real vehicle has no SIM_ parameters
+        off = [n for n, v in values.items() if v == 0]
+        if off:
+            what = " and ".join(f"{n} 1" for n in off)
+            why = f"{what}: the autopilot reboots for the second receiver"
+            need = f"needs {what} and a reboot"
+        elif "GPS2_TYPE" in values and not self._gps2_heard(link):
+            what = f"GPS2_TYPE {values['GPS2_TYPE']:g} set but no GPS2_RAW"
+            why = f"{what}: the autopilot reboots to find the second receiver"
+            need = f"is not there ({what}: set since the last boot) and needs a reboot"
+        else:
+            return None
+        if not reboot:
+            raise MissionError(f"gnss-crosscheck: the second receiver {need} of the autopilot "
+                               "(ArduPilot detects GNSS receivers at boot), which --no-reboot "
+                               "forbids; nothing changed: enable it and reboot before the sortie, "
+                               "or fly without --no-reboot")
+        for name in off:
+            if not self.set_param(link, name, 1.0):
+                raise LinkError(f"gnss-crosscheck: {name} 1 not set ({self.changes[-1].message})")
+        self.rebooted = True
+        return f"{why} (ArduPilot detects receivers at boot)"
+
+    @staticmethod
+    def _gps2_heard(link: Any) -> bool:
+        """GPS2_RAW answers MAV_CMD_REQUEST_MESSAGE (ArduPilot acks and sends nothing without a
+        second receiver); two tries."""
+        from mission.link.command import request_message
+        from planner.errors import CommandError
+
+        with link.subscribe({"GPS2_RAW"}) as sub:
+            for _ in range(2):
                 try:
-                    value = read_param(link, name, timeout=0.5, retries=1).value
+                    request_message(link, 124, timeout=0.5, retries=1)
                 except CommandError:
-                    continue            # a real vehicle has no SIM_ parameters
-                if value == 0:
-                    self.set_param(link, name, 1.0)
+                    return False
+                if sub.get(0.5) is not None:
+                    return True
+        return False
+
+    def prepare(self, link: Any) -> list[tuple[str, str]]:
+        """The GNSS / EKF / truth streams asked for and checked (after :meth:`configure`)."""
+        from mission.link.streams import StreamSpec, request_streams
+
+        if not self._configured:        # a caller that cannot reboot: set it live, as before
+            self.configure(link)
         r = self.rate_hz
         specs = [StreamSpec(24, r, True, "receiver 1 (the cross-check)"),
                  StreamSpec(124, r, self._ardupilot, "receiver 2 (the cross-check)"),
@@ -130,8 +200,11 @@ class GnssCrosscheck(Countermeasure):
             self.streams = request_streams(link, specs, arrival_timeout=3.0)
         except LinkError as exc:
             self.restore(link)
-            raise LinkError(f"gnss-crosscheck: {exc}; on ArduPilot SITL a second receiver needs "
-                            "SIM_GPS2_ENABLE 1, GPS2_TYPE 1 and a reboot") from None
+            hint = ("the autopilot was rebooted for it and reports no second receiver (SITL: "
+                    "SIM_GPS2_ENABLE 1, GPS2_TYPE 1; a vehicle: a receiver connected)"
+                    if self.rebooted else "on ArduPilot SITL a second receiver needs "
+                    "SIM_GPS2_ENABLE 1, GPS2_TYPE 1 and a reboot")
+            raise LinkError(f"gnss-crosscheck: {exc}; {hint}") from None
         # SITL's true position, for the record only: asked for, never waited for (a real
         # vehicle has none, and waiting would cost every sortie the arrival timeout)
         self.truth_streams = request_streams(
@@ -141,7 +214,9 @@ class GnssCrosscheck(Countermeasure):
         what = (f"GPS_RAW_INT vs GPS2_RAW over {self.threshold:g} m" if self.source == "receivers"
                 else f"EKF position test ratio over {self.ratio:g}")
         return [("COUNTERMEASURE", f"gnss-crosscheck: {what} for {self.dwell:g} s detects; "
-                 "parameters and stream rates restored at the end")]
+                 "parameters and stream rates restored at the end"
+                 + (" (GPS2_TYPE 0 switches receiver 2 off at once: no second reboot)"
+                    if self.rebooted else ""))]
 
     def restore(self, link: Any) -> list[str]:
         """Parameters (base class), then the stream rates asked for."""
