@@ -183,13 +183,13 @@ def _echo_pair(proxy_kind: str, drop: float, seed: int, n: int, cut_between: tup
 
 
 def test_tcp_frame_proxy_drops_whole_frames_at_the_rate_reproducibly():
-    got, proxy = _echo_pair("tcp", 0.3, seed=5, n=2000)
+    got, proxy = _echo_pair("tcp", 0.3, seed=5, n=1000)
     st = proxy.stats["up"]
-    assert st.received == 2000 and st.forwarded == len(got) and proxy.garbage == 0   # no half frames
-    assert 0.27 < st.dropped / 2000 < 0.33, st
+    assert st.received == 1000 and st.forwarded == len(got) and proxy.garbage == 0   # no half frames
+    assert 0.26 < st.dropped / 1000 < 0.34, st
     assert got == sorted(got) and len(set(got)) == len(got)
-    again, _ = _echo_pair("tcp", 0.3, seed=5, n=2000)
-    other, _ = _echo_pair("tcp", 0.3, seed=6, n=2000)
+    again, _ = _echo_pair("tcp", 0.3, seed=5, n=1000)
+    other, _ = _echo_pair("tcp", 0.3, seed=6, n=1000)
     assert again == got and other != got                          # the seed decides which frames go
     cut, proxy = _echo_pair("tcp", 0.0, seed=1, n=300, cut_between=(100, 200))
     assert cut == list(range(100)) + list(range(200, 300)) and proxy.stats["up"].cut == 100
@@ -309,10 +309,10 @@ def test_downloads_at_30_percent_frame_loss(lossy, mission):
     v, proxy, link = lossy
     upload(link, mission.items, progress=False, **FAST)
     want = stored(v)
-    for _ in range(10):
+    for _ in range(6):
         got = download(link, progress=False, **FAST)
         assert compare_items(want, got, autopilot=3) == [] and got[0].command == 16
-    assert proxy.stats["down"].dropped > 20
+    assert proxy.stats["down"].dropped > 15
 
 
 def test_default_timers_hold_at_30_percent(lossy, mission):

@@ -328,6 +328,8 @@ class Download(Machine):
                 return
             if mtype == "MISSION_ACK":
                 code = mission_result(msg.type)
+                if not self.counted and code in (MissionResult.ERROR, MissionResult.INVALID_SEQUENCE):
+                    return   # ArduCopter's answer to a stray item of the upload just before
                 if code != MissionResult.ACCEPTED:
                     self.finish(code, "refused")
                 return
