@@ -50,7 +50,9 @@ that gives up after ~1.25 s of silence, or MAVSDK's 0.5 s, fails half the time o
    arducopter-5) as well as for a refused last item. Only a download tells, so one is made (with
    ``verify`` or not): a matching mission is success, a different one starts the upload over
    while restarts are left, else a refusal. No ACK at all after the last item: the same download
-   decides. Any other refusal ends the upload (named ``MAV_MISSION_*``).
+   decides. Any other refusal ends the upload (named ``MAV_MISSION_*``). A download ignores
+   ``ERROR`` / ``INVALID_SEQUENCE`` before its ``MISSION_COUNT``: ArduCopter's answers to items
+   re-sent by the upload just before (its verify); any other refusal ends the download.
 6. A failed upload: ArduPilot writes each item as it arrives (and truncates the list at
    ``MISSION_COUNT``), so a failed upload leaves a partial mission or rally list there (field
    notes: 2-8 of 9 items, the previous mission gone); generic autopilots are treated alike.
