@@ -178,36 +178,12 @@ class TcpFrameProxy(_FrameLoss, TcpProxy):
         self.garbage = 0
         super().__init__(vehicle_port, port=port)
 
-    def _pump(self, s: socket.socket) -> None:  # the proxy's thread; TcpProxy._pump with a frame filter
-        dst = self._pairs.get(s)
-        if dst is None:
-            return
-        try:
-            data = s.recv(65536)
-        except (BlockingIOError, InterruptedError):
-            return
-        except OSError:
-            data = b""
-        if not data:
-            self._drop_pair(s)
-            return
-        up = s in self._clients
+    def _filter(self, s: socket.socket, up: bool, data: bytes) -> bytes:  # the proxy's thread
         split = self._splitters.setdefault(s, FrameSplitter())
         before = split.garbage
         kept = b"".join(f for f in split.feed(data) if self._keep("up" if up else "down", f))
         self.garbage += split.garbage - before
-        if up:
-            self.up_bytes += len(data)
-        else:
-            self.down_bytes += len(data)
-        if not kept:
-            return
-        try:
-            dst.setblocking(True)
-            dst.sendall(kept)
-            dst.setblocking(False)
-        except OSError:
-            self._drop_pair(s)
+        return kept
 
 
 class UdpFrameProxy(LossProxy):

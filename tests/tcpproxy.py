@@ -163,17 +163,25 @@ class TcpProxy:
         if not data:  # one side closed: close both (the other side sees EOF)
             self._drop_pair(s)
             return
+        up = s in self._clients
+        if up:
+            self.up_bytes += len(data)
+        else:
+            self.down_bytes += len(data)
+        data = self._filter(s, up, data)
+        if not data:
+            return
         try:
             dst.setblocking(True)
             dst.sendall(data)
             dst.setblocking(False)
         except OSError:
             self._drop_pair(s)
-            return
-        if s in self._clients:
-            self.up_bytes += len(data)
-        else:
-            self.down_bytes += len(data)
+
+    def _filter(self, s: socket.socket, up: bool, data: bytes) -> bytes:
+        """What of ``data`` read from ``s`` (``up``: from the GCS) is forwarded: all of it
+        (a subclass drops frames here)."""
+        return data
 
     def _loop(self) -> None:
         try:

@@ -19,7 +19,7 @@ from typing import Any, Callable
 
 from planner.errors import CommandError, LinkError
 
-__all__ = ["take_off", "abandon", "ON_ABORT", "vehicle_armed"]
+__all__ = ["take_off", "abandon", "abandon_sortie", "ON_ABORT", "vehicle_armed"]
 
 ON_ABORT = ("rtl", "land")
 _ARMED = 128
@@ -60,7 +60,7 @@ def take_off(link: Any, altitude: float, event: Callable[[str, str], None], *,
         return
 
 
-def abandon(link: Any, autopilot_px4: bool, on_abort: str, switch_off: Callable[[], str]) -> str | None:
+def abandon(link: Any, on_abort: str, switch_off: Callable[[], str]) -> str | None:
     """Leave an armed vehicle safely (module docstring); the one-line account, or None when
     the vehicle is not armed (or the link is gone: then nothing can be done or known)."""
     from mission.link.command import set_mode
@@ -92,3 +92,23 @@ def _report(link: Any) -> str:
     if pos is not None:
         parts.append(f"{pos.relative_alt / 1000.0:.1f} m above home")
     return ", ".join(parts) or "no telemetry"
+
+
+def abandon_sortie(sortie: Any) -> str | None:
+    """:func:`abandon` for a :class:`mission.flight.steps.Sortie` (its current link, its
+    scheduler's switch-off, its ``on_abort``); the account, also an ``ABORT`` event."""
+    from mission.flight.session import switch_off_once
+
+    s = sortie
+    link = s.sched.link if s.sched is not None else s.link
+    if link is None or s.mission is None:
+        return None
+    off = ((lambda: s.sched.switch_off(0.5)) if s.sched is not None
+           else (lambda: switch_off_once(link, s.mission.actuator)))
+    try:
+        said = abandon(link, s.o.on_abort, off)
+    except Exception as exc:  # noqa: BLE001 - the original error is the one to report
+        said = f"abandoning failed: {type(exc).__name__}: {exc}"
+    if said:
+        s.early("ABORT", said)
+    return said

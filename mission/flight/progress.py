@@ -85,6 +85,7 @@ class ProgressRules:
     tlog reconstruction (``replay.tlog_stages``), so a rebuilt record follows the same rules.
 
     Uses the host's ``index_of``, ``next_idx``, ``loss_since_mc``, ``last_seq``, ``armed_seen``,
+    ``disarmed_at`` (a disarm seen with stages unseen: the next position decides),
     ``ended``, ``flags``, ``mission``, ``keys``, ``seq_of``, ``decisions`` and its ``_start``,
     ``_close``, ``_miss``, ``_new_decision``, ``event``, ``_start_end``, ``_finish``.
     """
@@ -152,8 +153,7 @@ class ProgressRules:
         if armed and not self.armed_seen:
             self.armed_seen = True
             self.event("ARMED")
-        elif not armed and self.armed_seen and not self.done and \
-                getattr(self, "disarmed_at", None) is None:
+        elif not armed and self.armed_seen and not self.done and self.disarmed_at is None:
             self.event("DISARMED")
             done = self.next_idx >= len(self.keys)
             if done:
@@ -170,7 +170,7 @@ class ProgressRules:
         """A position after a disarm with stages unseen (the link was down): landed at the
         goal of a mission that ends with a landing means the vehicle flew it all (the unseen
         stages are booked missed); anywhere else it did not."""
-        if getattr(self, "disarmed_at", None) is None or self.done:
+        if self.disarmed_at is None or self.done:
             return
         unseen = len(self.keys) - self.next_idx
         if landed_at_goal(self.mission, lat, lon, alt):

@@ -56,13 +56,12 @@ from mission.link.output_watch import output_state
 __all__ = ["VehicleTimeline", "StageTruth", "judge", "judge_stages", "SWITCH_ALLOWANCE",
            "applied_cell", "with_truth", "unconfirmed_text"]
 
-#: vehicle seconds a switch may take after the stage's earliest possible start (plus four periods
+#: vehicle seconds a switch may take after the stage's earliest possible start (plus two periods
 #: of the vehicle's MISSION_CURRENT report), and the same before its latest possible end
 SWITCH_ALLOWANCE = 0.5
 #: vehicle seconds from reaching an item to sending its MISSION_ITEM_REACHED, at most (ArduPilot
 #: sends it from the next GCS update, a loop of 2.5 ms at 400 Hz)
 REACHED_DELAY = 0.05
-_STAMPED = ("time_boot_ms",)
 
 
 @dataclass(frozen=True)
@@ -74,7 +73,7 @@ class StageTruth:
     late: bool | None
     applied: bool | None
     samples: int
-    window: tuple          # (start_lo, end_hi) vehicle seconds, NaN where unknown
+    window: tuple          # (start_lo, end_hi) vehicle seconds, +-inf where unknown
     note: str = ""
 
 
@@ -234,10 +233,10 @@ def judge_stages(timeline: VehicleTimeline, mission: Any, stages: Sequence[Any])
         j = bisect.bisect_left(navs, seq) - 1
         return navs[j] if j >= 0 else 0
 
-    nexts = {}
-    for d in stages:
-        nxt = navs[bisect.bisect_right(navs, d.seq)] if bisect.bisect_right(navs, d.seq) < len(navs) else d.seq + 1
-        nexts[d.seq] = nxt
+    def next_nav(seq: int) -> int:
+        j = bisect.bisect_right(navs, seq)
+        return navs[j] if j < len(navs) else seq + 1
+
     a = SWITCH_ALLOWANCE + 2.0 * timeline.report_period()
     out = []
     for d in stages:
@@ -245,7 +244,7 @@ def judge_stages(timeline: VehicleTimeline, mission: Any, stages: Sequence[Any])
             out.append(None)
             continue
         start = timeline.transition(d.seq, prev_nav(d.seq))
-        end = timeline.transition(nexts[d.seq], d.seq)
+        end = timeline.transition(next_nav(d.seq), d.seq)
         off = bool(d.defend and (d.release is not None))
         out.append(judge(timeline, d.defend, start, end, switched_off=off,
                          detected=bool(d.detected), allowance=a))

@@ -21,6 +21,7 @@ from planner.errors import LinkError, MissionError
 
 from mission.flight.records import Fanout, FlightEvent, FlightResult, notify
 from mission.flight.live_attacker import attacker_model
+from mission.flight.abort import ON_ABORT
 from mission.flight.options import FlightOptions
 from mission.link.items import AUTOPILOT_ARDUPILOT, AUTOPILOT_PX4, build_mission, default_actuator, parse_actuator
 from mission.flight.session import open_vehicle_link, prepare_telemetry, reconnector, shutdown, switch_off_once
@@ -87,8 +88,8 @@ class Sortie:
         if o.attack.physical_attack is not None and o.attack.physical_attack not in PHYSICAL_ATTACKS:
             raise MissionError(f"--physical-attack {o.attack.physical_attack!r}: use "
                                + " or ".join(PHYSICAL_ATTACKS))
-        if o.on_abort not in ("rtl", "land"):
-            raise MissionError(f"--on-abort {o.on_abort!r}: use rtl or land")
+        if o.on_abort not in ON_ABORT:
+            raise MissionError(f"--on-abort {o.on_abort!r}: use " + " or ".join(ON_ABORT))
         if o.defend_policy not in (None,) + DEFEND_POLICIES:
             raise MissionError(f"--defend-policy {o.defend_policy!r}: use one of "
                                + ", ".join(DEFEND_POLICIES))
@@ -328,22 +329,11 @@ class Sortie:
                 self.sched.message = f"{self.sched.message}; {said}"
 
     def _abandon(self) -> str | None:
-        """An armed vehicle told to RTL / LAND (``on_abort``), countermeasure off first
-        (:func:`mission.flight.abort.abandon`); the account, also an ``ABORT`` event."""
-        from mission.flight.abort import abandon
+        """An armed vehicle told to RTL / LAND, countermeasure off first
+        (:func:`mission.flight.abort.abandon_sortie`)."""
+        from mission.flight.abort import abandon_sortie
 
-        link = self.sched.link if self.sched is not None else self.link
-        if link is None or self.mission is None:
-            return None
-        off = ((lambda: self.sched.switch_off(0.5)) if self.sched is not None
-               else (lambda: switch_off_once(link, self.mission.actuator)))
-        try:
-            said = abandon(link, link.autopilot == AUTOPILOT_PX4, self.o.on_abort, off)
-        except Exception as exc:  # noqa: BLE001 - the original error is the one to report
-            said = f"abandoning failed: {type(exc).__name__}: {exc}"
-        if said:
-            self.early("ABORT", said)
-        return said
+        return abandon_sortie(self)
 
     def close(self) -> None:
         """The GPS glitch off first (never left behind), the output function and the stream
