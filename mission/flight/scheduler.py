@@ -130,7 +130,8 @@ class Scheduler(LinkSilence, Switching, StageBook):
         self.l = [0] * len(mission.edges)
         self.stopped = [False] * len(mission.edges)
         self.next_idx, self.open_idx = 0, None
-        self.cm_on: bool | None = None
+        self.cm_on: bool | None = None      # the countermeasure as believed (None: unknown)
+        self.cm_acked = False               # ... as the vehicle last acknowledged it
         self.events: list[FlightEvent] = []
         self.positions: list[tuple[float, float, float, float]] = []
         self.pos = (_NAN, _NAN, _NAN, _NAN, 0.0, 0.0, 0.0)  # lat, lon, rel alt, vehicle t, vn, ve, vd
@@ -244,8 +245,7 @@ class Scheduler(LinkSilence, Switching, StageBook):
         if idx is None or self._latest_mc != self.seq_of[idx] or not self.cm_on:
             return
         text, ack, sends, _ = self._command(False, self.seq_of[idx])
-        if sends:  # nothing sent (the link closed): the countermeasure is still on
-            self.cm_on = False
+        self._believe(False, ack, sends)
         self.decisions[idx] = replace(self.decisions[idx], release=text, release_ack=ack)
 
     def backfill(self, messages: Any, after_n: int) -> None:

@@ -58,8 +58,11 @@ class StageBook(ProgressRules, _Base):
         a, b = self.mission.path[p], self.mission.path[p + 1]
         d, baked_defend = self._decision_for(idx)
         defend = d.defend if self.live else baked_defend
-        if source == "missed":
-            defend = bool(self.cm_on)
+        if source == "missed":       # nothing sent: as the vehicle last acknowledged it
+            defend = bool(self.cm_on if self.cm_on is not None else self.cm_acked)
+            if self.cm_on is None:
+                note = "; ".join(x for x in (note, "the last switch was never acknowledged: "
+                                             "the countermeasure may have been either way") if x)
         lat, lon, alt, vt = self.pos[:4]
         off = self._off_leg(idx)
         if off > OFF_LEG_NOTE and source != "missed":
@@ -108,10 +111,9 @@ class StageBook(ProgressRules, _Base):
             self._opened_at[idx] = self._first_send or self._msg_wall
             self.decisions[idx] = replace(self.decisions[idx], command=text, ack=ack,
                                           attempts=sends, ack_seconds=secs)
-            if ack != "SUPERSEDED" and sends:     # not sent (link closed): state unchanged
-                self.cm_on = dec.defend
+            self._believe(dec.defend, ack, sends)
         else:
-            self.cm_on = dec.defend
+            self.cm_on = self.cm_acked = dec.defend
         self._apply_flags(idx)
         if self.stage_hook is not None and self.live:
             for kind, seq in self.stage_hook(self.decisions[idx], self.cm_on is True):
@@ -121,8 +123,7 @@ class StageBook(ProgressRules, _Base):
         """The edge-game just stopped during the open stage: the countermeasure goes off now."""
         if self.live and self.cm_on is not False and idx == self.open_idx:
             text, ack, sends, _ = self._command(False)
-            if sends:
-                self.cm_on = False
+            self._believe(False, ack, sends)
             self.decisions[idx] = replace(self.decisions[idx], release=text, release_ack=ack)
 
     def _close(self, idx: int) -> None:

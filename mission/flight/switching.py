@@ -100,6 +100,16 @@ class Switching(_Base):
             self.event("COMMAND_FAILED", f"{text}: {name} after {sends} send(s)", valid_seq)
         return text, name, sends, seconds
 
+    def _believe(self, on: bool, ack: str, sends: int) -> None:
+        """What the countermeasure is now, after a switch to ``on`` answered ``ack``: that
+        state once the vehicle ACCEPTED it; unknown (None: either way) after sends it never
+        acknowledged (a lost ACK, or a lost command: only the vehicle's report can tell);
+        unchanged when nothing was sent. ``cm_acked`` keeps the last state acknowledged."""
+        if ack == MavResult.ACCEPTED.wire_name:
+            self.cm_on = self.cm_acked = bool(on)
+        elif sends and self.cm_on is not bool(on):
+            self.cm_on = None
+
     def switch_off(self, timeout: float = 0.5) -> str:
         """One "off" command with a short timeout (Ctrl-C, end of flight); returns the ACK name."""
         saved = self.command_timeout, self.command_retries
@@ -109,6 +119,6 @@ class Switching(_Base):
         finally:
             self.command_timeout, self.command_retries = saved
         if ack == MavResult.ACCEPTED.wire_name:
-            self.cm_on = False
+            self.cm_on = self.cm_acked = False
         return ack
 

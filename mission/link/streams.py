@@ -200,6 +200,22 @@ def _set_interval(link: Any, msg_id: int, interval_us: float, timeout: float,
     return "TIMEOUT"
 
 
+#: s between re-asks for a stream that has not arrived yet (while ``arrival_timeout`` runs)
+REASK = 0.5
+
+
+def _reask(link: Any, specs: list, fallback: dict) -> None:
+    """Ask once more, without waiting, for streams that have not arrived: the interval
+    command again (its ACK judged by the arrival), or the data stream of a fallback one."""
+    for s in specs:
+        if s.msg_id in fallback:
+            _data_streams(link, DATA_STREAM_OF[s.msg_id], fallback[s.msg_id])
+        else:
+            link.send(link.mav.command_long_encode(link.target_system, link.target_component,
+                                                   CMD_SET_MESSAGE_INTERVAL, 0, s.msg_id,
+                                                   1e6 / s.rate_hz, 0, 0, 0, 0, 0))
+
+
 def read_intervals(link: Any, msg_ids: Iterable[int], *, timeout: float = 0.5,
                    retries: int = 2) -> tuple[dict[int, int], dict[int, str]]:
     """``MAV_CMD_GET_MESSAGE_INTERVAL`` for every id in one burst, the ``MESSAGE_INTERVAL``
@@ -301,8 +317,15 @@ def request_streams(link: Any, specs: Iterable[StreamSpec], *, ack_timeout: floa
         if fallback:
             _data_streams(link, (g for m in fallback for g in DATA_STREAM_OF[m]), max(fallback.values()))
         deadline = time.monotonic() + arrival_timeout
+        again = time.monotonic() + REASK
         while time.monotonic() < deadline and any(s.msg_id not in first for s in specs):
             time.sleep(0.01)
+            if time.monotonic() >= again:     # a lossy link: the request (or its ACK) was lost
+                again = time.monotonic() + REASK
+                _reask(link, [s for s in specs if s.msg_id not in first], fallback)
+        for s in specs:          # asked again and arrived: the interval was changed after all
+            if s.msg_id in first and acks[s.msg_id] == "TIMEOUT" and s.msg_id not in fallback:
+                changed.append(s.msg_id)
     states = tuple(StreamState(s.msg_id, s.name, s.rate_hz, s.required,
                                "data_stream" if s.msg_id in fallback else "interval",
                                acks[s.msg_id], s.msg_id in first,
