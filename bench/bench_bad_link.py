@@ -11,6 +11,8 @@ real output differed from the decision anywhere between its true start + the swi
 and its true end - the allowance (goal: none at any loss).
 
     python bench/bench_bad_link.py [--trials 3] [--speedup 20] [--losses 0,0.1,0.2,0.3] [--no-cut]
+    unshare --net sh -c 'ip link set lo up && .venv/bin/python bench/bench_bad_link.py \
+        --sitl /path/to/arducopter --speedup 5 --trials 2'     # on SITL, audited by a monitor
 """
 
 from __future__ import annotations
@@ -34,47 +36,18 @@ from planner.roadmap import load_roadmap  # noqa: E402
 from planner.route import solve  # noqa: E402
 
 from frameproxy import TcpFrameProxy  # noqa: E402
+from sitl import audit_claims  # noqa: E402
 
 FAST = dict(boot_seconds=0.05, prearm_seconds=0.05)
 
 
-def value_at(acts, t: float) -> float:
+def value_at(acts, t: float) -> bool:
+    """The embedded vehicle's countermeasure at vehicle time ``t`` (its actuator log)."""
     v = 0.0
     for a in acts:
         if a.sim_time <= t:
             v = a.value
-    return v
-
-
-def audit(r, acts, vev, allowance: float) -> dict:
-    """The record's claims against the vehicle's log."""
-    reached = {e.seq: e.sim_time for e in vev if e.kind == "REACHED"}
-    seqs = [d.seq for d in r.stages]
-    first = min(seqs) - 1 if seqs else 1          # the take-off item
-    out = dict(missed=0, differ=0, true=0, false=0, null=0, false_confirmed=0)
-    for d in r.stages:
-        out["missed"] += d.missed
-        key = {True: "true", False: "false", None: "null"}[d.confirmed]
-        out[key] += 1
-        prev = d.seq - 1 if d.seq - 1 in reached else first
-        if prev not in reached or d.seq not in reached:
-            continue
-        a, b = reached[prev], reached[d.seq]
-        grid = [a + (b - a) * i / 200 for i in range(201)]
-        on = [value_at(acts, t) >= 0.5 for t in grid]
-        if sum(x == d.defend for x in on) < len(on) / 2:
-            out["differ"] += 1
-        if d.confirmed:
-            inner = [x for t, x in zip(grid, on) if a + allowance <= t <= b - allowance]
-            if d.defend and (d.release is not None or d.detected):
-                # the decision switches off during the stage (early release before an undefended
-                # leg, the stopping state): on up to that switch, as the record judges it
-                k = next((i for i, x in enumerate(inner) if not x and (d.detected or any(inner[:i]))),
-                         len(inner))
-                inner = inner[:k]
-            if any(x != d.defend for x in inner):
-                out["false_confirmed"] += 1
-    return out
+    return v >= 0.5
 
 
 def trial(route, rm, loss: float | None, seed: int, speedup: float) -> dict:
@@ -104,7 +77,54 @@ def trial(route, rm, loss: float | None, seed: int, speedup: float) -> dict:
         acts, vev = v.actuator_log, v.event_log
     row["verified"] = int(bool(r.upload and r.upload.get("verified")))
     row["completed"] = int(r.completed)
-    row.update(audit(r, acts, vev, SWITCH_ALLOWANCE + 2.0 * 0.4 * speedup / 20.0))
+    if not r.completed:
+        row["error"] = f"not completed: {r.message}"[:200]
+    reached = {e.seq: e.sim_time for e in vev if e.kind == "REACHED"}
+    row.update(audit_claims(r.stages, reached, lambda t: value_at(acts, t),
+                            SWITCH_ALLOWANCE + 2.0 * 0.4 * speedup / 20.0))
+    return row
+
+
+def trial_sitl(binary: str, route, rm, loss: float | None, seed: int, speedup: float) -> dict:
+    """The same flight on ArduCopter SITL (serial 0 behind the proxy), checked against the
+    lossless monitor on its serial 1 (tests/sitl.py); in a loopback-only network namespace."""
+    from sitl import Monitor, Sitl
+
+    home = (float(rm.lat[rm.start]), float(rm.lon[rm.start]), float(rm.origin[2]))
+    row = dict(verified=0, completed=0, error="")
+    sitl, mon = Sitl(binary, home, speedup=speedup), []
+    try:
+        with TcpFrameProxy(5760, drop=loss or 0.0, seed=seed) as proxy:
+            class Cut:
+                done = False
+
+                def on_stage(self, d):
+                    if loss is None and not self.done and d.seq == 4:
+                        self.done = True
+                        t = threading.Timer(0.1, proxy.cut_for, (200.0 / speedup + 10.0,))
+                        t.daemon = True
+                        t.start()
+
+                def on_event(self, ev):
+                    if ev.kind == "STREAMS" and not mon:    # fly is on serial 0: SITL runs
+                        mon.append(Monitor())
+
+            try:
+                r = fly(rm, route=route, connect=proxy.url, seed=seed, observer=Cut(),
+                        timeout=600.0 / speedup + 120.0)
+            except Exception as exc:  # noqa: BLE001 - a failed flight is a row too
+                row["error"] = f"{type(exc).__name__}: {exc}"[:90]
+                return row
+        row["verified"] = int(bool(r.upload and r.upload.get("verified")))
+        row["completed"] = int(r.completed)
+        if not r.completed:
+            row["error"] = f"not completed: {r.message}"[:200]
+        if mon:
+            row.update(mon[0].audit(r))
+    finally:
+        for m in mon:
+            m.close()
+        sitl.close()
     return row
 
 
@@ -114,12 +134,16 @@ def main() -> None:
     ap.add_argument("--speedup", type=float, default=20.0)
     ap.add_argument("--losses", default="0,0.1,0.2,0.3")
     ap.add_argument("--no-cut", action="store_true")
+    ap.add_argument("--sitl", metavar="ARDUCOPTER", default=None,
+                    help="fly on ArduCopter SITL instead (a fresh instance per flight; run in a "
+                    "loopback-only network namespace: unshare --net sh -c 'ip link set lo up && ...')")
     a = ap.parse_args()
     rm = load_roadmap(str(ROOT / "missions" / "simple.json"))
     route = solve(rm)
     cases = [float(x) for x in a.losses.split(",")] + ([] if a.no_cut else [None])
     cols = ("verified", "completed", "missed", "differ", "true", "false", "null", "false_confirmed")
-    print(f"missions/simple.json, embedded ArduCopter x{a.speedup:g} behind the frame proxy, "
+    who = f"ArduCopter SITL ({a.sitl})" if a.sitl else "embedded ArduCopter"
+    print(f"missions/simple.json, {who} x{a.speedup:g} behind the frame proxy, "
           f"{a.trials} flights per case")
     print(f"{'link':>16} " + " ".join(f"{c:>15}" for c in cols) + "  wall s")
     for case in cases:
@@ -127,7 +151,8 @@ def main() -> None:
         tot = dict.fromkeys(cols, 0)
         errors = []
         for seed in range(1, a.trials + 1):
-            row = trial(route, rm, case, seed, a.speedup)
+            row = (trial_sitl(a.sitl, route, rm, case, seed, a.speedup) if a.sitl
+                   else trial(route, rm, case, seed, a.speedup))
             if row["error"]:
                 errors.append(row["error"])
             for c in cols:

@@ -36,16 +36,28 @@ TAKEOFF, ARM, SET_MODE = 22, 400, 176
 
 
 class DropAcks(LossProxy):
-    """Drops the first ``n`` COMMAND_ACKs of each command in ``drop`` on their way down."""
+    """Drops the first ``n`` COMMAND_ACKs of each command in ``drop`` on their way down (and
+    the first ``n`` sends of each command in ``drop_up`` on their way up)."""
 
-    def __init__(self, vehicle_port: int, drop: dict[int, int]):
+    def __init__(self, vehicle_port: int, drop: dict[int, int], drop_up: dict[int, int] | None = None):
         self.left = dict(drop)
+        self.left_up = dict(drop_up or {})
         self.dropped: list[tuple[int, int]] = []
         self._parser = mavutil.mavlink.MAVLink(None)
         self._parser.robust_parsing = True
         super().__init__(vehicle_port)
 
     def _send(self, direction: str, data: bytes) -> None:
+        if direction == "up" and self.left_up:
+            try:
+                msgs = self._parser.parse_buffer(data) or []
+            except Exception:  # noqa: BLE001 - not ours to judge: forward
+                msgs = []
+            for m in msgs:
+                if m.get_type() == "COMMAND_LONG" and self.left_up.get(int(m.command), 0) > 0:
+                    self.left_up[int(m.command)] -= 1
+                    self.dropped.append((int(m.command), -1))
+                    return
         if direction == "down":
             try:
                 msgs = self._parser.parse_buffer(data) or []
@@ -86,6 +98,34 @@ def test_lost_takeoff_and_arm_acks_do_not_abort_the_flight(route):
     assert lost and "MAV_CMD_NAV_TAKEOFF" in lost[0] and "re-send" in lost[0]
     assert "already flying" in lost[0] or "airborne" in lost[0]
     assert any("already flying" in e.text for e in r.events if e.kind in ("ACK_LOST", "STATUSTEXT"))
+
+
+def test_a_lost_takeoff_command_that_ardu_copter_answers_by_disarming(route):
+    """The takeoff command itself lost: ArduCopter waits armed on the ground, disarms by
+    itself after DISARM_DELAY (10 s of vehicle time, before the re-send at x10), and answers the
+    re-sent takeoff FAILED; the sortie sees it disarmed, arms again and takes off, and the
+    flight completes (flightlogs/arducopter-6)."""
+    proxies, vev = [], []
+
+    def via(vehicle):
+        proxies.append(DropAcks(vehicle.port, {}, {TAKEOFF: 1}))
+        vev.append(vehicle)
+        return proxies[0].url
+
+    try:
+        r = fly(route.roadmap, route=route, seed=1, speedup=10, via=via, vehicle_options=FAST,
+                timeout=60)
+        log = vev[0].event_log
+    finally:
+        for p in proxies:
+            p.close()
+    assert (TAKEOFF, -1) in proxies[0].dropped
+    assert r.completed, r.message
+    assert any(e.kind == "DISARMED" and e.text == "DISARM_DELAY" for e in log)
+    retry = [e.text for e in r.events if e.kind == "TAKEOFF_RETRY"]
+    assert len(retry) == 1 and "disarmed itself" in retry[0]
+    kinds = [e.kind for e in r.events]
+    assert kinds.count("ARMED") == 2 and "INCOMPLETE" not in kinds
 
 
 def test_an_armed_vehicle_is_told_to_return_when_the_sortie_gives_up(route):

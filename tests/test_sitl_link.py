@@ -38,103 +38,24 @@ from planner.route import solve
 
 try:
     from frameproxy import TcpFrameProxy
+    from sitl import HOST, Monitor, Sitl as _Sitl, SitlError
 except ImportError:  # pragma: no cover
     from tests.frameproxy import TcpFrameProxy
+    from tests.sitl import HOST, Monitor, Sitl as _Sitl, SitlError
 
 SITL = os.environ.get("SECURE_ROUTE_SITL")
 pytestmark = [pytest.mark.skipif(not SITL, reason="opt-in: set SECURE_ROUTE_SITL=/path/to/arducopter"),
               pytest.mark.timeout(600)]
 SIMPLE = Path(__file__).resolve().parents[1] / "missions" / "simple.json"
 SPEEDUP = 5.0
-HOST = "127.0.0.1"
 
 
-def _only_loopback() -> bool:
-    """This network namespace has no interface but loopback (/proc/net/dev is per namespace)."""
-    lines = Path("/proc/net/dev").read_text().splitlines()[2:]
-    return {ln.split(":")[0].strip() for ln in lines} <= {"lo"}
-
-
-class Sitl:
-    """One ArduCopter SITL instance in its own directory (ended by its PID)."""
-
-    def __init__(self, home: tuple, extra: dict | None = None):
-        if not _only_loopback():
-            pytest.fail("SITL listens on every interface: run these tests in a network namespace "
-                        "with only loopback (see the module docstring)")
-        binary = Path(SITL)
-        defaults = Path(os.environ.get("SECURE_ROUTE_SITL_DEFAULTS", binary.parent / "copter.parm"))
-        self.dir = Path(tempfile.mkdtemp(prefix="sitl-"))
-        params = {"RELAY1_FUNCTION": 1, "RELAY1_PIN": 13, **(extra or {})}
-        (self.dir / "extra.parm").write_text("".join(f"{k} {v}\n" for k, v in params.items()))
-        cmd = [str(binary), "--model", "+", "--speedup", f"{SPEEDUP:g}", "-I0",
-               "--defaults", f"{defaults},{self.dir / 'extra.parm'}",
-               "--home", ",".join(f"{x:.7f}" for x in home[:3]) + ",0"]
-        self.log = open(self.dir / "sitl.log", "wb")
-        self.proc = subprocess.Popen(cmd, cwd=self.dir, stdout=self.log, stderr=subprocess.STDOUT)
-        end = time.monotonic() + 30
-        while time.monotonic() < end:
-            with socket.socket() as s:
-                if s.connect_ex((HOST, 5760)) == 0:
-                    break
-            time.sleep(0.2)
-        # (that probe connection was serial 0's first client; SITL serves the next one after it)
-
-    def close(self) -> None:
-        self.proc.terminate()
-        try:
-            self.proc.wait(10)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-        self.log.close()
-
-
-class Monitor:
-    """Serial 1 (TCP 5762): the vehicle's REACHED items and relay 0 in its own time, lossless."""
-
-    def __init__(self):
-        self.conn = mavutil.mavlink_connection(f"tcp:{HOST}:5762", source_system=250)
-        self.reached: dict[int, float] = {}
-        self.relay: list[tuple[float, bool]] = []
-        self.t = 0.0
-        self._stop = threading.Event()
-        self.conn.wait_heartbeat(timeout=60)
-        for msg_id in (33, 376, 42):        # its own channel: its own rates
-            self.conn.mav.command_long_send(1, 1, 511, 0, msg_id, 100000, 0, 0, 0, 0, 0)
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            m = self.conn.recv_match(blocking=True, timeout=0.2)
-            if m is None:
-                continue
-            if hasattr(m, "time_boot_ms"):
-                self.t = m.time_boot_ms / 1000.0
-            if m.get_type() == "RELAY_STATUS" and m.present & 1:
-                self.relay.append((m.time_boot_ms / 1000.0, bool(m.on & 1)))
-            elif m.get_type() == "MISSION_ITEM_REACHED" and m.seq not in self.reached:
-                self.reached[int(m.seq)] = self.t
-
-    def close(self) -> None:
-        self._stop.set()
-        self._thread.join(2)
-        self.conn.close()
-
-    def false_confirmations(self, r) -> list:
-        """Stages called confirmed whose relay, as the monitor saw it, differed from the decision
-        between the true start + the allowance and the true end - the allowance."""
-        a = SWITCH_ALLOWANCE + 2 * 0.1 + 0.2        # 10 Hz reports, the monitor's own spacing
-        bad = []
-        for d in r.stages:
-            prev = d.seq - 1
-            if not d.confirmed or prev not in self.reached or d.seq not in self.reached:
-                continue
-            lo, hi = self.reached[prev] + a, self.reached[d.seq] - a
-            wrong = [(t, on) for t, on in self.relay if lo <= t <= hi and on != d.defend]
-            if wrong and not (d.detected and d.defend):
-                bad.append((d.seq, d.defend, wrong[:3]))
-        return bad
+def Sitl(home: tuple, extra: dict | None = None):
+    """The opt-in SITL at the test speed-up; a clear failure outside a loopback-only namespace."""
+    try:
+        return _Sitl(SITL, home, extra, speedup=SPEEDUP)
+    except SitlError as exc:
+        pytest.fail(str(exc))
 
 
 @pytest.fixture(scope="module")
@@ -170,7 +91,7 @@ def test_upload_and_flight_at_30_percent_frame_loss(route):
             time.sleep(1.0)             # serial 0 serves the next client once this one is gone
             r = fly(rm, route=route, connect=proxy.url, seed=1, timeout=400)
         assert r.completed, r.message
-        assert mon.false_confirmations(r) == []
+        assert mon.audit(r)["bad"] == []
         assert all(d.confirmed is not None or d.missed or "no output report" in d.note
                    for d in r.stages)
     finally:
@@ -211,7 +132,7 @@ def test_cut_from_the_third_stage_to_landing_is_completed(route):
         assert "landed at the goal" in r.message
         assert r.missed and all(d.confirmed is None for d in r.stages if d.missed)
         if mon is not None:
-            assert mon.false_confirmations(r) == []
+            assert mon.audit(r)["bad"] == []
     finally:
         if mon is not None:
             mon.close()

@@ -44,8 +44,6 @@ class LinkSilence(_Base):
         reconstruction applies, on the same clock; the loop's own check may come too late on
         a busy machine)."""
         t = arrival_time(msg)   # the stamp its .tlog record has
-        if self.timeline is not None:
-            self.timeline.feed(msg)
         a, self._wall_rx = self._wall_rx, t
         self._last_rx = time.monotonic()
         mtype = msg.get_type()
@@ -66,6 +64,8 @@ class LinkSilence(_Base):
         if mtype == "MISSION_CURRENT":
             self._latest_mc = int(msg.seq)
             msg._rx_t = t - self._wall_t0   # arrival, to order it against a link loss
+        if self.timeline is not None:       # (after the silence rule: it is the time-critical part)
+            self.timeline.feed(msg)
 
     def _book_silences(self) -> None:
         """Before a message is handled: book the link loss its arrival rule noticed (a silence

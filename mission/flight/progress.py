@@ -154,6 +154,12 @@ class ProgressRules:
             self.armed_seen = True
             self.event("ARMED")
         elif not armed and self.armed_seen and not self.done and self.disarmed_at is None:
+            if self.next_idx == 0 and not any(p[3] > GROUND_ALT for p in self.positions):
+                # never off the ground: ArduCopter's own disarm after a lost takeoff command
+                # (DISARM_DELAY); the sortie arms it again
+                self.armed_seen = False
+                self.event("DISARMED", "before the take-off: waiting for it to arm again")
+                return
             self.event("DISARMED")
             done = self.next_idx >= len(self.keys)
             if done:

@@ -90,6 +90,10 @@ class Autopilot(MissionExecution):
         self.fence = None  # mission.vehicle.fence.FenceGuard, set by the vehicle (pre-arm texts)
         self.defend_speed_factor = 1.0  # horizontal speed x this while the countermeasure is on
         self._cruise = self.kin.limits.horizontal  # the commanded horizontal speed
+        # ArduCopter disarms by itself when armed on the ground this long without taking off
+        # (DISARM_DELAY, 10 s; flightlogs/arducopter-6: a lost takeoff command)
+        self.disarm_delay = 10.0 if personality.name == "ardupilot" else math.inf
+        self._idle_since: float | None = None    # armed on the ground since (simulated s)
 
     # ----------------------------------------------------------------- geometry / clock
     @property
@@ -100,6 +104,9 @@ class Autopilot(MissionExecution):
     def advance(self, dt: float) -> None:
         """Advance the simulation by ``dt`` simulated seconds (then report due pre-arm events)."""
         self.kin.step(dt, self._on_done)
+        if self.armed and self.on_ground and self._idle_since is not None and \
+                self.sim_time - self._idle_since >= self.disarm_delay:
+            self._disarm("DISARM_DELAY")
         for ev in self.prearm.due(self.sim_time):
             if ev.kind == "text":
                 self.sink.statustext(ev.severity, ev.text)
@@ -128,6 +135,7 @@ class Autopilot(MissionExecution):
     def _goto(self, end: tuple[float, float, float], tag: tuple) -> None:
         if end[2] > 1e-9:
             self.on_ground = False
+            self._idle_since = None
         self.kin.goto(end, tag)
 
     # ----------------------------------------------------------------- reporting
@@ -211,6 +219,7 @@ class Autopilot(MissionExecution):
                     return MAV_RESULT_FAILED, (("Arm: Mode not armable",) if ardupilot else
                                                (f"Arming denied: {self.mode.name} not armable",))
             self.armed = True
+            self._idle_since = self.sim_time if self.on_ground else None
             self.event("ARMED")
             self._apply_mode()
             return MAV_RESULT_ACCEPTED, ((ARDUPILOT_ARMED,) if ardupilot else (PX4_ARMED,))
@@ -223,6 +232,7 @@ class Autopilot(MissionExecution):
 
     def _disarm(self, why: str) -> None:
         self.armed = False
+        self._idle_since = None
         self.kin.stop()
         if not self.on_ground:  # forced disarm in the air: it falls
             e, n, _ = self.kin.position
