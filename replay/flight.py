@@ -15,6 +15,7 @@ it). With a route, the recording also holds everything :func:`replay.recorder.re
 
 from __future__ import annotations
 
+import math
 import os
 import time
 from typing import Any
@@ -244,9 +245,16 @@ class FlightRecorder:
                 f"{'yes' if d.detected else 'no'}"
                 f"{f', cost {cost:g}' if _finite(cost) else ''}"
                 + (f" ({d.note})" if d.note else ""))
+        applied, frac = getattr(d, "applied", None), getattr(d, "state_fraction", math.nan)
+        if getattr(d, "confirmed", None) is False and _finite(frac):   # what the vehicle did
+            text += (f"; the vehicle reported it {'on' if applied else 'off'} for most of the "
+                     f"stage ({frac:.0%} of its samples as decided)")
         text += measured_text(d)
-        self._log(ent.FLIGHT_STAGES, rr.TextLog(text, level="WARN" if d.attack else "INFO"),
-                  t=d.t, n=n)
+        self._log(ent.FLIGHT_STAGES, rr.TextLog(
+            text, level="WARN" if d.attack or getattr(d, "confirmed", None) is False else "INFO"),
+            t=d.t, n=n)
+        if applied is not None and applied != d.defend:     # the output as flown, not as decided
+            self._log(ent.FLIGHT_SWITCH_REPORTED, rr.Scalars(1.0 if applied else 0.0), t=tc, n=n)
         for path, value in measured_scalars(d):    # the stage's measured cost components
             self._log(path, rr.Scalars(value), t=tc, n=n)
         if d.command is not None:

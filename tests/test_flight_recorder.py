@@ -257,6 +257,26 @@ def test_record_flight_of_a_constructed_result(tmp_path):
     assert sum(len(x) for x in strips) - (len(strips) - 1) == 250
 
 
+def test_the_recording_shows_what_the_vehicle_did(tmp_path):
+    """A stage decided on whose vehicle reported the countermeasure off (issue 20): the stage's
+    text says so (WARN) and the reported series shows it off, beside the decided switch."""
+    s = [_decision(0, 0, ("A", "B"), 1, 2, 1.0, command="DO_SET_RELAY(0, 1)",
+                   ack="MAV_RESULT_ACCEPTED", attempts=1, confirmed=False, state_fraction=0.1,
+                   applied=False, cost=3.0, note="cost from the vehicle-reported state"),
+         _decision(0, 0, ("A", "B"), 2, 3, 2.0, command="DO_SET_RELAY(0, 1)",
+                   ack="MAV_RESULT_ACCEPTED", attempts=1, confirmed=True, state_fraction=1.0,
+                   applied=True, switch_latency=0.05)]
+    pos = [[0.5 + 0.01 * i, -35.0 + 1e-5 * i, 149.0, 50.0] for i in range(50)]
+    out = tmp_path / "did.rrd"
+    record_flight(_result(s, [], pos), rrd=out)
+    st_log = rows(out, ent.FLIGHT_STAGES)
+    assert "the vehicle reported it off for most of the stage (10% of its samples as decided)" \
+        in st_log[0]["text"][0] and st_log[0]["level"] == ["WARN"]
+    assert "vehicle reported" not in st_log[1]["text"][0] and st_log[1]["level"] == ["INFO"]
+    _, v = read_scalars(out, ent.FLIGHT_SWITCH_REPORTED, timeline=ent.FLIGHT_TIMELINE)
+    assert list(v) == [0.0, 1.0]            # stage 1 flown off, stage 2 reported on as decided
+
+
 @settings(max_examples=8, deadline=None,
           suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(steps=st.lists(st.sampled_from([0.0, 0.1, 0.2, 0.3, 0.6, 1.7]), min_size=1, max_size=260))
