@@ -48,25 +48,16 @@ class DropAcks(LossProxy):
         super().__init__(vehicle_port)
 
     def _send(self, direction: str, data: bytes) -> None:
-        if direction == "up" and self.left_up:
+        mtype, left = ("COMMAND_LONG", self.left_up) if direction == "up" else ("COMMAND_ACK", self.left)
+        if left:
             try:
                 msgs = self._parser.parse_buffer(data) or []
             except Exception:  # noqa: BLE001 - not ours to judge: forward
                 msgs = []
             for m in msgs:
-                if m.get_type() == "COMMAND_LONG" and self.left_up.get(int(m.command), 0) > 0:
-                    self.left_up[int(m.command)] -= 1
-                    self.dropped.append((int(m.command), -1))
-                    return
-        if direction == "down":
-            try:
-                msgs = self._parser.parse_buffer(data) or []
-            except Exception:  # noqa: BLE001 - not ours to judge: forward
-                msgs = []
-            for m in msgs:
-                if m.get_type() == "COMMAND_ACK" and self.left.get(int(m.command), 0) > 0:
-                    self.left[int(m.command)] -= 1
-                    self.dropped.append((int(m.command), int(m.result)))
+                if m.get_type() == mtype and left.get(int(m.command), 0) > 0:
+                    left[int(m.command)] -= 1
+                    self.dropped.append((int(m.command), int(m.result) if direction == "down" else -1))
                     return
         super()._send(direction, data)
 
